@@ -1,0 +1,141 @@
+"""The one checkpoint format, written atomically and read by one loader.
+
+A checkpoint is a dict readable with ``torch.load(weights_only=True)``:
+
+    format          "depthnet-checkpoint"
+    format_version  1
+    version         depthnet package version that wrote it
+    model           the plain model state dict (no ``module.`` / ``_orig_mod.`` prefixes)
+    model_config    `ModelConfig.to_dict()`: rebuilds the network alone
+    optimizer, scheduler, scaler, step, epoch, best_metric, config, rng ...  (training only)
+
+Everything that rebuilds a network from a file (evaluation, export, the ground station)
+goes through `load_model`.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+import depthnet
+
+FORMAT = "depthnet-checkpoint"
+FORMAT_VERSION = 1
+_PREFIXES = ("module.", "_orig_mod.")
+
+
+def strip_prefixes(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Remove DDP (``module.``) and torch.compile (``_orig_mod.``) prefixes, at any depth."""
+    out = {}
+    for key, value in state_dict.items():
+        parts = [p for p in key.split(".") if p not in ("module", "_orig_mod")]
+        out[".".join(parts)] = value
+    return out
+
+
+def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:
+    """The plain network under DDP and/or torch.compile wrappers."""
+    while True:
+        if hasattr(model, "module") and isinstance(model.module, torch.nn.Module):
+            model = model.module
+        elif hasattr(model, "_orig_mod"):
+            model = model._orig_mod
+        else:
+            return model
+
+
+def save_checkpoint(path: str | Path, state: Mapping[str, Any]) -> Path:
+    """Write `state` to `path` atomically (temporary file in the same folder + fsync + rename),
+    so a process killed at any moment leaves either the old or the new file, never half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"format": FORMAT, "format_version": FORMAT_VERSION, "version": depthnet.__version__, **state}
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a depthnet checkpoint with ``weights_only=True``; clear errors for wrong files."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # truncated file, pickle with arbitrary objects, not a torch file ...
+        raise ValueError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from e
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise ValueError(
+            f"{path} is not a depthnet checkpoint (no 'format': {FORMAT!r} entry). "
+            "Encoder weights (mit_b*.pth, HF nvidia/mit-b*) are passed as model.pretrained=PATH instead."
+        )
+    if ckpt.get("format_version", 0) > FORMAT_VERSION:
+        raise ValueError(f"{path}: checkpoint format_version {ckpt['format_version']} is newer than this depthnet ({FORMAT_VERSION})")
+    for key in ("model", "model_config"):
+        if key not in ckpt:
+            raise ValueError(f"{path}: checkpoint has no {key!r} entry")
+    ckpt["model"] = strip_prefixes(ckpt["model"])
+    return ckpt
+
+
+def load_state_dict_checked(model: torch.nn.Module, state_dict: Mapping[str, torch.Tensor], source: str = "state dict") -> None:
+    """``load_state_dict(strict=True)`` with an error that lists every missing, unexpected and
+    shape-mismatched key (e.g. a checkpoint of another architecture)."""
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state_dict))
+    unexpected = sorted(set(state_dict) - set(own))
+    mismatched = sorted(
+        f"{k}: checkpoint {tuple(state_dict[k].shape)} vs model {tuple(own[k].shape)}"
+        for k in set(own) & set(state_dict)
+        if tuple(own[k].shape) != tuple(state_dict[k].shape)
+    )
+    if missing or unexpected or mismatched:
+
+        def show(name: str, keys: list[str]) -> str:
+            if not keys:
+                return ""
+            more = f" ... (+{len(keys) - 10} more)" if len(keys) > 10 else ""
+            return f"\n  {name} ({len(keys)}): " + ", ".join(keys[:10]) + more
+
+        raise ValueError(
+            f"{source} does not match the network"
+            + show("missing keys", missing)
+            + show("unexpected keys", unexpected)
+            + show("shape mismatches", mismatched)
+        )
+    model.load_state_dict(state_dict, strict=True)
+
+
+def load_model(path: str | Path, map_location: str | torch.device = "cpu"):
+    """Rebuild the network from a checkpoint alone; returns ``(model.eval(), checkpoint)``."""
+    from depthnet.models import ModelConfig, build_model_from_config
+
+    ckpt = load_checkpoint(path, map_location=map_location)
+    try:
+        config = ModelConfig.from_dict(dict(ckpt["model_config"]))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: invalid model_config: {e}") from e
+    model = build_model_from_config(config)
+    load_state_dict_checked(model, ckpt["model"], source=str(path))
+    return model.to(map_location).eval(), ckpt
+
+
+def model_checkpoint(model: torch.nn.Module, **extra: Any) -> dict[str, Any]:
+    """The minimal state (model + model_config) of a network, for `save_checkpoint`."""
+    net = unwrap_model(model)
+    return {"model": strip_prefixes(net.state_dict()), "model_config": net.config.to_dict(), **extra}

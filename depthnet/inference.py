@@ -1,0 +1,119 @@
+"""The one inference path: pre-processing, resizing, flip TTA, post-processing.
+
+Used by validation during training, `evaluate.py`, the ONNX export (whose embedded
+pre-processing is `FramePreprocess`) and the ground station. The network itself only maps a
+normalised (B, 3, H, W) batch with H, W multiples of 32 to (B, 1, H, W) metres.
+
+Conventions: datasets yield RGB float images in [0, 1]; camera frames arrive as OpenCV BGR
+uint8 HxWx3. `ModelConfig.input_mean/std` (RGB order) hold the normalisation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+SIZE_MULTIPLE = 32
+
+
+def normalize(images: torch.Tensor, mean: Sequence[float], std: Sequence[float]) -> torch.Tensor:
+    """(B, 3, H, W) RGB in [0, 1] -> (x - mean) / std."""
+    m = torch.as_tensor(mean, dtype=images.dtype, device=images.device).view(1, 3, 1, 1)
+    s = torch.as_tensor(std, dtype=images.dtype, device=images.device).view(1, 3, 1, 1)
+    return (images - m) / s
+
+
+def model_input(images01: torch.Tensor, model: nn.Module) -> torch.Tensor:
+    """Normalise a [0, 1] RGB batch with the statistics of `model.config`."""
+    cfg = model.config
+    return normalize(images01, cfg.input_mean, cfg.input_std)
+
+
+class FramePreprocess(nn.Module):
+    """uint8 (H, W, 3) BGR camera frame (or (B, H, W, 3)) -> normalised float (B, 3, H, W) RGB.
+
+    Written with plain tensor ops so it can be embedded in the ONNX graph
+    (``embed_preprocessing=true``) and computes the same numbers as `frame_to_tensor`.
+    """
+
+    def __init__(self, mean: Sequence[float], std: Sequence[float]) -> None:
+        super().__init__()
+        m = torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1)
+        s = torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1)
+        # fold /255 and the normalisation into one multiply-add
+        self.register_buffer("scale", 1.0 / (255.0 * s), persistent=False)
+        self.register_buffer("offset", -m / s, persistent=False)
+
+    def forward(self, frame: torch.Tensor) -> torch.Tensor:
+        if frame.dim() == 3:
+            frame = frame.unsqueeze(0)
+        x = frame.permute(0, 3, 1, 2).flip(1).float()  # BHWC BGR -> BCHW RGB
+        return x * self.scale + self.offset
+
+
+def frame_to_tensor(frame_bgr: np.ndarray) -> torch.Tensor:
+    """OpenCV BGR uint8 HxWx3 -> (1, 3, H, W) RGB float in [0, 1]."""
+    if frame_bgr is None or not isinstance(frame_bgr, np.ndarray) or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3:
+        shape = None if frame_bgr is None else getattr(frame_bgr, "shape", None)
+        raise ValueError(f"expected a BGR uint8 HxWx3 frame, got shape {shape}")
+    rgb = np.ascontiguousarray(frame_bgr[:, :, ::-1])
+    return torch.from_numpy(rgb).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
+
+
+def fit_size(height: int, width: int, multiple: int = SIZE_MULTIPLE) -> tuple[int, int]:
+    """Nearest sizes that are multiples of `multiple` (at least one multiple)."""
+    return max(multiple, round(height / multiple) * multiple), max(multiple, round(width / multiple) * multiple)
+
+
+@torch.no_grad()
+def predict_depth(
+    model: nn.Module,
+    images01: torch.Tensor,
+    *,
+    flip_tta: bool = False,
+    resize_to_multiple: bool = False,
+    output_size: tuple[int, int] | None = None,
+    correction=None,
+) -> torch.Tensor:
+    """Metric depth (B, 1, H, W) for a [0, 1] RGB batch (B, 3, H, W).
+
+    flip_tta: average with the prediction on the horizontally flipped input, flipped back
+        (AdaBins/BTS-style test-time augmentation).
+    resize_to_multiple: bilinearly resize inputs whose sides are not multiples of 32 and
+        resize the prediction back; without it such inputs are refused with a clear error.
+    output_size: resize the prediction to this (H, W) (e.g. the ground-truth size).
+    correction: optional `LinearCorrection` (papers/000 eq. 3) applied to the prediction.
+    """
+    if images01.dim() != 4 or images01.shape[1] != 3:
+        raise ValueError(f"expected a (B, 3, H, W) image batch, got shape {tuple(images01.shape)}")
+    h, w = images01.shape[-2:]
+    x = model_input(images01, model)
+    if h % SIZE_MULTIPLE or w % SIZE_MULTIPLE:
+        if not resize_to_multiple:
+            raise ValueError(
+                f"input size {h}x{w} is not a multiple of {SIZE_MULTIPLE}; "
+                "enable resize_to_multiple (evaluate.py: resize_to_multiple=true) or crop the input"
+            )
+        x = F.interpolate(x, size=fit_size(h, w), mode="bilinear", align_corners=False)
+    pred = model(x)
+    if flip_tta:
+        pred = 0.5 * (pred + model(x.flip(-1)).flip(-1))
+    target = output_size if output_size is not None else (h, w)
+    if tuple(pred.shape[-2:]) != tuple(target):
+        pred = F.interpolate(pred, size=tuple(target), mode="bilinear", align_corners=False)
+    if correction is not None:
+        pred = correction.apply(pred)
+    return pred
+
+
+def sanitize_prediction(pred: torch.Tensor, min_depth: float, max_depth: float) -> tuple[torch.Tensor, int]:
+    """GLPDepth/BTS convention: +inf -> max_depth, nan/-inf -> min_depth. Returns the clean
+    tensor and the number of non-finite values replaced (to be reported, not hidden)."""
+    bad = int((~torch.isfinite(pred)).sum())
+    if bad:
+        pred = torch.nan_to_num(pred, nan=min_depth, posinf=max_depth, neginf=min_depth)
+    return pred, bad

@@ -1,0 +1,75 @@
+"""One way to build a network: `build_model(name)` / `build_model_from_config(cfg)`.
+
+Names: ``depthnet_b0`` .. ``depthnet_b5`` (papers/000; ``depthnet_b4`` is the paper's network)
+and ``glpdepth_b0`` .. ``glpdepth_b5`` (the GLPDepth baseline). Training, evaluation, export
+and the tests all build networks here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from depthnet.models.config import ARCHS, ENCODERS, IMAGENET_MEAN, IMAGENET_STD, ModelConfig
+from depthnet.models.network import DepthNetwork
+
+__all__ = [
+    "ModelConfig",
+    "DepthNetwork",
+    "build_model",
+    "build_model_from_config",
+    "model_config_for",
+    "list_models",
+    "count_parameters",
+]
+
+#: Per-architecture defaults. GLPDepth feeds [0, 1] RGB without ImageNet normalisation
+#: (REFERENCE §4); the paper's network keeps the statistics its ImageNet encoder was trained with.
+_ARCH_DEFAULTS: dict[str, dict[str, Any]] = {
+    "depthnet": dict(input_mean=IMAGENET_MEAN, input_std=IMAGENET_STD),
+    "glpdepth": dict(input_mean=(0.0, 0.0, 0.0), input_std=(1.0, 1.0, 1.0)),
+}
+
+
+def list_models() -> list[str]:
+    return [f"{arch}_{enc.split('_')[1]}" for arch in ARCHS for enc in ENCODERS]
+
+
+def model_config_for(name: str, **overrides: Any) -> ModelConfig:
+    """The `ModelConfig` of a registry name with field overrides (unknown fields are refused)."""
+    if name not in list_models():
+        raise ValueError(f"unknown model name {name!r}; available: {', '.join(list_models())}")
+    arch, variant = name.split("_")
+    fields = {f.name for f in dataclasses.fields(ModelConfig)}
+    bad = set(overrides) - fields
+    if bad:
+        raise ValueError(f"build_model({name!r}): unknown override(s) {sorted(bad)}; ModelConfig fields: {sorted(fields)}")
+    kwargs: dict[str, Any] = dict(arch=arch, encoder=f"mit_{variant}", **_ARCH_DEFAULTS[arch])
+    kwargs.update(overrides)
+    return ModelConfig(**kwargs)
+
+
+def build_model_from_config(config: ModelConfig | dict[str, Any], pretrained: str | Path | None = None) -> DepthNetwork:
+    """Build the network described by `config`; `pretrained` is an encoder checkpoint
+    (official SegFormer ``mit_b*.pth`` or HuggingFace ``nvidia/mit-b*``; a local path)."""
+    if isinstance(config, dict):
+        config = ModelConfig.from_dict(config)
+    model = DepthNetwork(config)
+    if pretrained is not None:
+        from depthnet.models.mit import load_mit_pretrained
+
+        path = Path(pretrained)
+        if not path.exists():
+            raise FileNotFoundError(f"pretrained encoder checkpoint not found: {path}")
+        load_mit_pretrained(model.encoder, path)
+    return model
+
+
+def build_model(name: str, pretrained: str | Path | None = None, **overrides: Any) -> DepthNetwork:
+    """``build_model("depthnet_b4", pretrained="mit_b4.pth", max_depth=10.0)``."""
+    return build_model_from_config(model_config_for(name, **overrides), pretrained=pretrained)
+
+
+def count_parameters(model) -> int:
+    return sum(p.numel() for p in model.parameters())
