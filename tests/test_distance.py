@@ -1,0 +1,139 @@
+"""Distance read-outs (papers/000 section 2.4, papers/001 section 3.1, papers/002 eqs. 8-9)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from depthnet.distance import (
+    bearing_deg,
+    box_distance,
+    horizontal_distance,
+    mask_distance,
+    seventeen_point_pattern,
+    static_target_table,
+)
+
+H, W = 48, 64
+
+
+def test_pattern_has_17_distinct_points_inside_the_box():
+    box = (10, 5, 50, 45)
+    pts = seventeen_point_pattern(box)
+    assert pts.shape == (17, 2) and pts.dtype.kind == "i"
+    assert len({tuple(p) for p in pts}) == 17
+    assert np.all((pts[:, 0] >= 10) & (pts[:, 0] < 50) & (pts[:, 1] >= 5) & (pts[:, 1] < 45))
+    assert tuple(pts[0]) == (30, 25)  # the centre first
+    # all samples in the central half of the box: off the silhouette edges
+    assert np.all(np.abs(pts[:, 0] - 30) <= 10) and np.all(np.abs(pts[:, 1] - 25) <= 10)
+
+
+def test_pattern_rejects_empty_box():
+    with pytest.raises(ValueError):
+        seventeen_point_pattern((5, 5, 5, 10))
+
+
+@pytest.mark.parametrize("method", ["17pt", "d_min", "d_avg", "d_median"])
+def test_constant_plane_gives_exact_value(method):
+    depth = np.full((H, W), 2.5)
+    assert box_distance(depth, (10, 10, 40, 40), method) == pytest.approx(2.5)
+    assert box_distance(torch.full((1, H, W), 2.5), (10, 10, 40, 40), method) == pytest.approx(2.5)
+
+
+def test_box_over_a_step_edge():
+    depth = np.full((H, W), 4.0)
+    depth[:, 32:] = 2.0  # columns 32.. are closer
+    box = (24, 8, 40, 40)  # 8 columns each side of the edge
+    assert box_distance(depth, box, "d_min") == 2.0
+    assert box_distance(depth, box, "d_avg") == pytest.approx(3.0)
+    assert box_distance(depth, box, "d_median") == pytest.approx(3.0)
+    # 17pt: centre x = 32 and the +x samples are at 2 m, the -x samples at 4 m
+    pts = seventeen_point_pattern(box)
+    expected = np.where(pts[:, 0] >= 32, 2.0, 4.0).mean()
+    assert box_distance(depth, box, "17pt") == pytest.approx(expected)
+    assert 2.0 < expected < 3.0
+
+
+def test_partly_outside_box_is_clipped():
+    depth = np.full((H, W), 3.0)
+    depth[:, :10] = 1.0
+    box = (-30, -10, 10, 20)  # visible part: columns 0..9, rows 0..19
+    assert box_distance(depth, box, "d_avg") == pytest.approx(1.0)
+    assert box_distance(depth, box, "17pt") == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("box", [(10, 10, 10, 20), (70, 0, 90, 10), (-20, -20, -1, -1), (20, 10, 5, 30)])
+def test_empty_or_outside_box_gives_none(box):
+    depth = np.full((H, W), 3.0)
+    for method in ("17pt", "d_min", "d_avg", "d_median"):
+        assert box_distance(depth, box, method) is None
+
+
+def test_all_invalid_gives_none_never_nan():
+    depth = np.zeros((H, W))
+    depth[:, :5] = np.nan
+    depth[:, 5:10] = -1.0
+    depth[:, 10:15] = np.inf
+    for method in ("17pt", "d_min", "d_avg", "d_median"):
+        assert box_distance(depth, (0, 0, W, H), method) is None
+    assert mask_distance(depth, np.ones((H, W), bool)) is None
+
+
+def test_invalid_pixels_are_skipped():
+    depth = np.full((H, W), 2.0)
+    depth[20:30, 20:30] = 0.0  # hole in the middle of the box, where the centre sample is
+    assert box_distance(depth, (10, 10, 40, 40), "17pt") == pytest.approx(2.0)
+
+
+def test_mask_distance():
+    depth = np.arange(H * W, dtype=np.float64).reshape(H, W) / 100.0 + 1.0
+    mask = np.zeros((H, W), bool)
+    mask[0, :5] = True  # values 1.00 .. 1.04
+    out = mask_distance(depth, mask)
+    assert out == pytest.approx({"d_min": 1.0, "d_avg": 1.02, "d_median": 1.02})
+    assert mask_distance(depth, np.zeros((H, W), bool)) is None
+    with pytest.raises(ValueError):
+        mask_distance(depth, np.ones((2, 2), bool))
+
+
+def test_unknown_method():
+    with pytest.raises(ValueError):
+        box_distance(np.ones((H, W)), (0, 0, 5, 5), "mean")
+
+
+def test_bearing_paper_camera():
+    assert bearing_deg(320, 640, 700.819) == pytest.approx(0.0)
+    assert bearing_deg(320) == pytest.approx(0.0)  # paper camera by default
+    assert bearing_deg(320 - 700.819, 640, 700.819) == pytest.approx(45.0)  # left of centre: +
+    assert bearing_deg(0, 640, 700.819) == pytest.approx(math.degrees(math.atan(320 / 700.819)))
+    assert bearing_deg(640) == pytest.approx(-24.54, abs=0.01)
+    assert bearing_deg(None) is None
+
+
+def test_horizontal_distance():
+    assert horizontal_distance(2.0, 0.0) == pytest.approx(2.0)
+    assert horizontal_distance(2.0, 60.0) == pytest.approx(1.0)
+    assert horizontal_distance(2.0, 45.0, 15.0) == pytest.approx(1.0)
+    assert horizontal_distance(2.0, -30.0, -30.0) == pytest.approx(1.0)
+    assert horizontal_distance(None, 10.0) is None
+
+
+def test_static_target_table():
+    records = [
+        {"true_distance": 2.0, "estimate": 1.9, "scale": 1.0},
+        {"true_distance": 2.0, "estimate": 2.1, "scale": 1.2},
+        {"true_distance": 2.0, "estimate": None},
+        {"true_distance": 4.5, "estimate": 5.4},
+    ]
+    rows, md = static_target_table(records)
+    assert [r["true_distance"] for r in rows] == [2.0, 4.5]
+    r2, r45 = rows
+    assert r2["n"] == 2 and r2["n_missing"] == 1
+    assert r2["mean_estimate"] == pytest.approx(2.0)
+    assert r2["are"] == pytest.approx(0.05)
+    assert r2["cv_estimate"] == pytest.approx(0.1 / 2.0 * 100)
+    assert r2["cv_scale"] == pytest.approx(0.1 / 1.1 * 100)
+    assert r45["are"] == pytest.approx(0.2) and r45["cv_estimate"] == 0.0 and r45["cv_scale"] is None
+    assert "| 2 | 2 | 1 | 2.000 | 5.0 | 5.0 | 9.1 |" in md
+    assert "| 4.5 | 1 | 0 | 5.400 | 20.0 | 0.0 | - |" in md
