@@ -1,0 +1,62 @@
+"""The shared inference path: normalisation, frame pre-processing, TTA, resizing, correction."""
+
+import numpy as np
+import pytest
+import torch
+
+from depthnet.inference import FramePreprocess, fit_size, frame_to_tensor, model_input, predict_depth, sanitize_prediction
+from depthnet.models import build_model
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return build_model("depthnet_b0").eval()
+
+
+def test_frame_preprocess_matches_frame_to_tensor(model):
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 256, size=(64, 96, 3), dtype=np.uint8)
+    ref = model_input(frame_to_tensor(frame), model)
+    pre = FramePreprocess(model.config.input_mean, model.config.input_std)
+    out = pre(torch.from_numpy(frame))
+    assert out.shape == (1, 3, 64, 96)
+    assert torch.allclose(out, ref, atol=1e-5)
+    # colour order: BGR in, RGB out
+    assert torch.allclose(frame_to_tensor(frame)[0, 0], torch.from_numpy(frame[:, :, 2]).float() / 255)
+
+
+def test_flip_tta_is_average_of_flipped(model):
+    x = torch.rand(1, 3, 64, 96)
+    plain = predict_depth(model, x)
+    flipped = predict_depth(model, x.flip(-1)).flip(-1)
+    tta = predict_depth(model, x, flip_tta=True)
+    assert torch.allclose(tta, 0.5 * (plain + flipped), atol=1e-6)
+
+
+def test_non_multiple_sizes(model):
+    x = torch.rand(1, 3, 70, 100)
+    with pytest.raises(ValueError, match="multiple of 32"):
+        predict_depth(model, x)
+    y = predict_depth(model, x, resize_to_multiple=True)
+    assert y.shape == (1, 1, 70, 100)
+    assert fit_size(70, 100) == (64, 96) and fit_size(10, 10) == (32, 32)
+    assert predict_depth(model, torch.rand(1, 3, 64, 64), output_size=(48, 50)).shape == (1, 1, 48, 50)
+
+
+def test_correction_is_applied(model):
+    class Affine:
+        def apply(self, d):
+            return 1.0 + 2.0 * d
+
+    x = torch.rand(1, 3, 64, 64)
+    assert torch.allclose(predict_depth(model, x, correction=Affine()), 1 + 2 * predict_depth(model, x))
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="BGR uint8"):
+        frame_to_tensor(np.zeros((4, 4), np.uint8))
+    with pytest.raises(ValueError, match="BGR uint8"):
+        frame_to_tensor(None)
+    pred, bad = sanitize_prediction(torch.tensor([1.0, float("nan"), float("inf")]), 1e-3, 10.0)
+    assert bad == 2 and pred.tolist() == pytest.approx([1.0, 1e-3, 10.0])
