@@ -1,0 +1,110 @@
+"""Comparison tables: published NYU rows (papers/000 Table 1, BTS README) and evaluated runs."""
+
+import csv
+import json
+
+import pytest
+
+from depthnet.tables import PUBLISHED, build_table, main, to_csv, to_latex, to_markdown, write_tables
+
+RUN = {
+    "name": "depthnet-b4",
+    "params": 67_123_456,
+    "metrics": {"abs_rel": 0.0981, "sq_rel": 0.0612, "rmse": 0.3456, "rmse_log": 0.1234, "log10": 0.0421,
+                "silog": 10.987, "d1": 0.9123, "d2": 0.9871, "d3": 0.9968},
+    "protocol": {"dataset": "NYU Depth V2 (Eigen test split)", "num_images": 654, "skipped": 0, "crop": "eigen",
+                 "min_depth": 0.001, "max_depth": 10.0, "tta": False, "checkpoint": "runs/b4/best.pt"},
+}
+
+
+def test_published_rows():
+    names = [r["name"] for r in PUBLISHED]
+    assert names[:3] == ["AdaBins", "BTS (DenseNet-161)", "GLPDepth"] and len(PUBLISHED) == 4
+    bts = PUBLISHED[1]
+    assert bts["metrics"]["silog"] == 11.533 and bts["metrics"]["sq_rel"] == 0.066
+    assert bts["metrics"]["rmse_log"] == 0.142 and bts["params"] == 47_000_000
+    ours = PUBLISHED[3]
+    assert ours["metrics"]["rmse"] == 0.340 and ours["metrics"]["abs_rel"] == 0.095 and ours["params"] == 67_000_000
+    assert all(r["source"] == "published" and r["protocol"]["num_images"] == 654 for r in PUBLISHED)
+
+
+def test_markdown_has_published_and_evaluated_rows():
+    md = to_markdown(build_table(list(PUBLISHED) + [RUN]))
+    assert "| model | source | params (M) | RMSE | abs rel | sq rel | RMSE log | log10 | SILog | d1 | d2 | d3 |" in md
+    assert "| GLPDepth | published | 62.0 | 0.344 | 0.098 | - | - | 0.042 | - | 0.915 | 0.988 | 0.997 |" in md
+    assert "| BTS (DenseNet-161) | published | 47.0 | 0.392 | 0.110 | 0.066 | 0.142 | 0.047 | 11.533 |" in md
+    assert "| depthnet-b4 | evaluated | 67.1 | 0.346 | 0.098 | 0.061 | 0.123 | 0.042 | 10.987 | 0.912 | 0.987 | 0.997 |" in md
+    assert "Protocol: NYU Depth V2 (Eigen test split), 654 images, crop: eigen, depth 0.001..10 m, TTA: none" in md
+    assert "protocol differs for AdaBins: tta=flip" in md  # AdaBins evaluates with flip TTA
+    assert "checkpoint runs/b4/best.pt" in md
+
+
+def test_protocol_difference_between_runs_is_stated():
+    other = json.loads(json.dumps(RUN))
+    other["name"] = "matlab-crop"
+    other["protocol"]["crop"] = "eigen_matlab"
+    md = to_markdown(build_table([RUN, other]))
+    assert "protocol differs for matlab-crop: crop=eigen_matlab" in md
+    assert "differs for depthnet-b4" not in md
+    same = to_markdown(build_table([RUN]))
+    assert "differs" not in same
+
+
+def test_csv_and_latex():
+    table = build_table(list(PUBLISHED) + [RUN])
+    text = to_csv(table)
+    rows = list(csv.DictReader(line for line in text.splitlines() if not line.startswith("#")))
+    assert [r["source"] for r in rows] == ["published"] * 4 + ["evaluated"]
+    assert rows[-1]["rmse"] == "0.346" and rows[-1]["params"] == "67.1" and rows[0]["silog"] == "-"
+    assert "crop: eigen" in rows[-1]["protocol"]
+    assert "# Protocol: NYU Depth V2" in text
+    tex = to_latex(table)
+    assert r"\begin{tabular}" in tex and r"\end{table}" in tex
+    assert r"depthnet-b4 & evaluated & 67.1 & 0.346" in tex
+    assert r"AdaBins & published & 78.0 & 0.364 & 0.103 & - &" in tex
+    assert r"\caption{Protocol: NYU Depth V2" in tex and r"$\delta_1$" in tex
+
+
+def test_write_tables_and_cli(tmp_path, capsys):
+    table = write_tables([RUN], tmp_path / "a")
+    assert len(table.rows) == 5
+    for name in ("table.md", "table.csv", "table.tex"):
+        assert "depthnet-b4" in (tmp_path / "a" / name).read_text()
+    write_tables([RUN], tmp_path / "b", include_published=False)
+    assert "GLPDepth" not in (tmp_path / "b" / "table.md").read_text()
+
+    run1, run2 = tmp_path / "run1", tmp_path / "run2"
+    for d, rmse in ((run1, 0.35), (run2, 0.36)):
+        d.mkdir()
+        r = json.loads(json.dumps(RUN))
+        r.pop("name")
+        r["metrics"]["rmse"] = rmse
+        (d / "results.json").write_text(json.dumps(r))
+    out = tmp_path / "tables"
+    assert main([str(run1 / "results.json"), str(run2 / "results.json"), "--out", str(out), "--no-published"]) == 0
+    md = (out / "table.md").read_text()
+    assert "| run1 | evaluated |" in md and "| run2 | evaluated |" in md and "0.360" in md
+    assert "AdaBins" not in md
+    assert "| run1 |" in capsys.readouterr().out
+
+
+def test_cli_bad_results_file(tmp_path, capsys):
+    bad = tmp_path / "results.json"
+    bad.write_text("{not json")
+    assert main([str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "results.json" in capsys.readouterr().err
+
+
+def test_missing_metric_shown_as_dash():
+    run = json.loads(json.dumps(RUN))
+    del run["metrics"]["silog"]
+    run["params"] = None
+    md = to_markdown(build_table([run]))
+    assert "| depthnet-b4 | evaluated | - | 0.346 | 0.098 | 0.061 | 0.123 | 0.042 | - |" in md
+
+
+@pytest.mark.parametrize("tta, text", [(True, "TTA: True"), ("flip", "TTA: flip"), (None, "TTA: not stated")])
+def test_tta_described(tta, text):
+    run = json.loads(json.dumps(RUN))
+    run["protocol"]["tta"] = tta
+    assert text in to_markdown(build_table([run]))
