@@ -131,6 +131,8 @@ class CalibrationResult:
     robust: bool
     weights: np.ndarray = field(repr=False)
     fitted_on: str | None = None
+    predicted: np.ndarray | None = field(default=None, repr=False)
+    measured: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def c_o(self) -> float:
@@ -170,7 +172,11 @@ class CalibrationResult:
             f"  leave-one-out RMSE = {loo}",
         ]
         if self.robust:
-            lines.append(f"  down-weighted pairs = {self.n_downweighted}")
+            full = self.weights >= 1.0 - 1e-9
+            lines.append(f"  down-weighted pairs (|residual| > {HUBER_K} sigma) = {self.n_downweighted}")
+            if full.any() and self.predicted is not None:
+                r = self.correction.apply(self.predicted[full]) - self.measured[full]
+                lines.append(f"  RMSE after, full-weight pairs only = {float(np.sqrt(np.mean(r**2))):.4f} m")
         if self.c_s < 0:
             lines.append("  WARNING: c_s < 0, depth ordering is inverted")
         return "\n".join(lines)
@@ -296,6 +302,8 @@ def fit_linear_correction(
         robust=robust,
         weights=w,
         fitted_on=fitted_on,
+        predicted=x,
+        measured=y,
     )
 
 

@@ -108,6 +108,17 @@ def _format(row: Mapping, key: str, spec: str) -> str:
     return format(float(value), spec)
 
 
+def _tta_name(tta) -> str | None:
+    """False / "none" / "off" -> "none"; True / "hflip" -> "flip"; None stays unknown."""
+    if tta is None:
+        return None
+    if tta is False or str(tta).strip().lower() in ("none", "off", "no", "false", ""):
+        return "none"
+    if tta is True or str(tta).strip().lower() in ("flip", "hflip", "true"):
+        return "flip"
+    return str(tta)
+
+
 def _fmt_depth(v) -> str:
     return "?" if v is None else f"{float(v):g}"
 
@@ -122,8 +133,8 @@ def describe_protocol(protocol: Mapping[str, Any]) -> str:
         parts.append(f"{n} images" + (f" ({skipped} skipped)" if skipped else ""))
     parts.append(f"crop: {p.get('crop') or 'none'}")
     parts.append(f"depth {_fmt_depth(p.get('min_depth'))}..{_fmt_depth(p.get('max_depth'))} m")
-    tta = p.get("tta")
-    parts.append("TTA: " + ("not stated" if tta is None else ("none" if tta is False else str(tta))))
+    tta = _tta_name(p.get("tta"))
+    parts.append("TTA: " + ("not stated" if tta is None else tta))
     return ", ".join(parts)
 
 
@@ -143,6 +154,8 @@ def _differences(row_protocol: Mapping, protocol: Mapping) -> list[str]:
     diffs = []
     for key in COMPARED_KEYS:
         a, b = row_protocol.get(key), protocol.get(key)
+        if key == "tta":
+            a, b = _tta_name(a), _tta_name(b)
         if a is None or b is None:  # not stated: cannot tell
             continue
         if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
@@ -204,7 +217,8 @@ def to_csv(table: Table) -> str:
     """Rows with a per-row ``protocol`` column, then '# '-prefixed protocol/notes lines."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["model", "source"] + [k for k, _, _ in COLUMNS] + ["protocol"])
+    keys = ["params_M" if k == "params" else k for k, _, _ in COLUMNS]
+    writer.writerow(["model", "source"] + keys + ["protocol"])
     for r in table.rows:
         writer.writerow([r["name"], r["source"]] + table.cells(r) + [describe_protocol(r["protocol"])])
     for line in _protocol_lines(table):

@@ -145,6 +145,7 @@ def test_cli_fit_writes_yaml(tmp_path, capsys):
     assert main(["fit", "--pairs", str(csv_path), "--robust", "--out", str(out)]) == 0
     report = capsys.readouterr().out
     assert "c_o = +1.2" in report and "c_s = -0.8" in report and "Huber" in report
+    assert "full-weight pairs only" in report and "WARNING: c_s < 0" in report
     c = LinearCorrection.from_yaml(out)
     assert c.c_o == pytest.approx(1.29, abs=0.03) and c.c_s == pytest.approx(-0.89, abs=0.02)
 

@@ -48,6 +48,9 @@ def test_protocol_difference_between_runs_is_stated():
     assert "differs for depthnet-b4" not in md
     same = to_markdown(build_table([RUN]))
     assert "differs" not in same
+    named = json.loads(json.dumps(RUN))
+    named["protocol"]["tta"] = "none"  # same as False
+    assert "differs" not in to_markdown(build_table([RUN, named]))
 
 
 def test_csv_and_latex():
@@ -55,7 +58,7 @@ def test_csv_and_latex():
     text = to_csv(table)
     rows = list(csv.DictReader(line for line in text.splitlines() if not line.startswith("#")))
     assert [r["source"] for r in rows] == ["published"] * 4 + ["evaluated"]
-    assert rows[-1]["rmse"] == "0.346" and rows[-1]["params"] == "67.1" and rows[0]["silog"] == "-"
+    assert rows[-1]["rmse"] == "0.346" and rows[-1]["params_M"] == "67.1" and rows[0]["silog"] == "-"
     assert "crop: eigen" in rows[-1]["protocol"]
     assert "# Protocol: NYU Depth V2" in text
     tex = to_latex(table)
@@ -103,7 +106,7 @@ def test_missing_metric_shown_as_dash():
     assert "| depthnet-b4 | evaluated | - | 0.346 | 0.098 | 0.061 | 0.123 | 0.042 | - |" in md
 
 
-@pytest.mark.parametrize("tta, text", [(True, "TTA: True"), ("flip", "TTA: flip"), (None, "TTA: not stated")])
+@pytest.mark.parametrize("tta, text", [(True, "TTA: flip"), ("flip", "TTA: flip"), (False, "TTA: none"), ("none", "TTA: none"), (None, "TTA: not stated")])
 def test_tta_described(tta, text):
     run = json.loads(json.dumps(RUN))
     run["protocol"]["tta"] = tta
