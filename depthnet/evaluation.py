@@ -1,0 +1,326 @@
+"""Evaluation on any data config with the NYU protocol (BTS / GLPDepth / AdaBins; REFERENCE §7).
+
+Default protocol: full-resolution input (480x640 for NYU), batch inference, Eigen crop,
+valid ground truth 1e-3 < gt < 10 m, prediction clipped to that range, per-image metrics
+averaged over the images, no flip TTA. Every result records the protocol that produced it.
+
+Outputs in the run directory (one sub-folder per checkpoint when several are given):
+``results.json``, ``per_image.csv``, ``figures/qualitative.png``,
+``figures/error_vs_distance.png`` (+ ``.json``), ``predictions/<name>.png`` (uint16 mm,
+with ``save_predictions``), ``sensitivity.{md,csv,json}`` (papers/001 scenarios) and
+``static_targets.md`` (papers/002 ARE / CV); ``table.{md,csv,tex}`` with the published rows.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+from tqdm import tqdm
+
+from depthnet.checkpoint import load_model
+from depthnet.inference import predict_depth
+from depthnet.metrics import METRIC_KEYS, DepthMetricAccumulator, crop_mask
+from depthnet.models import count_parameters
+
+log = logging.getLogger(__name__)
+
+
+class PerturbedDataset(Dataset):
+    """Wraps a dataset and applies one sensitivity perturbation to every image (papers/001)."""
+
+    def __init__(self, dataset: Dataset, scenario: str, params: Mapping[str, Any]) -> None:
+        from depthnet.data.perturb import apply_perturbation
+
+        self.dataset, self.scenario, self.params = dataset, scenario, dict(params)
+        self._apply = apply_perturbation
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int) -> dict:
+        sample = dict(self.dataset[i])
+        sample["image"] = self._apply(sample["image"], self.scenario, **self.params)
+        return sample
+
+
+def _select_indices(n: int, count: int, seed: int, indices: Sequence[int] | None) -> set[int]:
+    if indices:
+        bad = [i for i in indices if not 0 <= int(i) < n]
+        if bad:
+            raise ValueError(f"eval.figure_indices {bad} out of range for {n} images")
+        return {int(i) for i in indices}
+    rng = np.random.default_rng(seed)
+    return set(rng.choice(n, size=min(count, n), replace=False).tolist())
+
+
+def save_depth_png(path: Path, depth: np.ndarray) -> None:
+    """uint16 PNG in millimetres (the NYU / BTS ground-truth encoding)."""
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mm = np.clip(np.nan_to_num(depth, nan=0.0) * 1000.0 + 0.5, 0, 65535).astype(np.uint16)
+    if not cv2.imwrite(str(path), mm):
+        raise OSError(f"could not write {path}")
+
+
+def run_inference(
+    model: torch.nn.Module,
+    dataset: Dataset,
+    *,
+    min_depth: float,
+    max_depth: float,
+    crop: str | None,
+    flip_tta: bool = False,
+    resize_to_multiple: bool = False,
+    batch_size: int = 1,
+    num_workers: int = 0,
+    device: str = "cpu",
+    out_dir: Path | None = None,
+    save_predictions: bool = False,
+    figure_indices: set[int] = frozenset(),
+    error_stride: int = 0,
+    targets: Mapping[str, Sequence[Mapping[str, Any]]] | None = None,
+    desc: str = "eval",
+) -> dict[str, Any]:
+    """Predict every image of `dataset` and accumulate the metrics.
+
+    Returns ``{"metrics", "per_image", "figure_samples", "error_samples", "target_records"}``.
+    """
+    if len(dataset) == 0:
+        raise ValueError(f"{desc}: the dataset is empty (0 images): check data.root and the split's list file")
+    acc = DepthMetricAccumulator(min_depth=min_depth, max_depth=max_depth, crop=crop)
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers)
+    per_image, figure_samples, error_pred, error_gt, target_records = [], [], [], [], []
+    index = 0
+    model = model.to(device).eval()
+    for batch in tqdm(loader, desc=desc, unit="img", unit_scale=batch_size, dynamic_ncols=True):
+        images, gts, names = batch["image"].to(device), batch["depth"], list(batch["name"])
+        if tuple(gts.shape[-2:]) != tuple(images.shape[-2:]):
+            raise ValueError(
+                f"{names[0]}: ground truth is {tuple(gts.shape[-2:])} but the image is {tuple(images.shape[-2:])}; "
+                "the protocol evaluates at the ground-truth resolution of the full frame"
+            )
+        preds = predict_depth(model, images, flip_tta=flip_tta, resize_to_multiple=resize_to_multiple).float().cpu()
+        for b, name in enumerate(names):
+            pred, gt = preds[b, 0].numpy(), gts[b, 0].numpy()
+            m = acc.update(pred, gt)
+            row = {"index": index, "name": name, **({k: m[k] for k in METRIC_KEYS} if m else {k: None for k in METRIC_KEYS})}
+            row["status"] = "ok" if m else ("nonfinite" if not np.isfinite(pred).all() else "no_valid_pixel")
+            per_image.append(row)
+            if save_predictions and out_dir is not None:
+                save_depth_png(out_dir / "predictions" / f"{name}.png", pred)
+            if index in figure_indices:
+                rgb = (batch["image"][b].permute(1, 2, 0).numpy() * 255).round().clip(0, 255).astype(np.uint8)
+                figure_samples.append((rgb, gt, pred))
+            if error_stride:
+                masked_gt = np.where(crop_mask(crop, *gt.shape), gt, 0.0)
+                error_pred.append(pred[::error_stride, ::error_stride].copy())
+                error_gt.append(masked_gt[::error_stride, ::error_stride].copy())
+            if targets and name in targets:
+                from depthnet.distance import box_distance
+
+                for t in targets[name]:
+                    true = t.get("true_distance")
+                    if true is None:
+                        true = box_distance(gt, t["box"])
+                    if true is not None:
+                        target_records.append(
+                            {"name": name, "true_distance": float(true), "estimate": box_distance(pred, t["box"])}
+                        )
+            index += 1
+    metrics = acc.compute()
+    if metrics["nonfinite"]:
+        log.warning("%s: %d image(s) had non-finite predictions; counted, not averaged", desc, metrics["nonfinite"])
+    return {
+        "metrics": metrics,
+        "per_image": per_image,
+        "figure_samples": figure_samples,
+        "error_samples": (error_pred, error_gt),
+        "target_records": target_records,
+    }
+
+
+def write_per_image_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["index", "name", *METRIC_KEYS, "status"])
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def _protocol(ev: Mapping[str, Any], dataset_name: str, metrics: Mapping[str, Any], ckpt: str, split: str) -> dict[str, Any]:
+    return {
+        "dataset": dataset_name,
+        "split": split,
+        "num_images": metrics["num_images"],
+        "skipped": metrics["skipped_no_valid"] + metrics["nonfinite"],
+        "skipped_no_valid": metrics["skipped_no_valid"],
+        "nonfinite": metrics["nonfinite"],
+        "crop": ev["crop"],
+        "min_depth": float(ev["min_depth"]),
+        "max_depth": float(ev["max_depth"]),
+        "tta": "hflip" if ev["flip_tta"] else None,
+        "resize_to_multiple": bool(ev["resize_to_multiple"]),
+        "checkpoint": ckpt,
+    }
+
+
+def scenario_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """Markdown table of metrics per sensitivity scenario (papers/001 §4)."""
+    head = "| scenario | parameters | " + " | ".join(METRIC_KEYS) + " |"
+    lines = [head, "|" + "---|" * (len(METRIC_KEYS) + 2)]
+    for r in rows:
+        vals = " | ".join("-" if r["metrics"][k] is None else f"{r['metrics'][k]:.3f}" for k in METRIC_KEYS)
+        params = ", ".join(f"{k}={v}" for k, v in r["params"].items()) or "-"
+        lines.append(f"| {r['scenario']} | {params} | {vals} |")
+    return "\n".join(lines) + "\n"
+
+
+def evaluate_checkpoint(ckpt_path: str, dataset: Dataset, ev: Mapping[str, Any], out_dir: Path, dataset_name: str,
+                        targets=None) -> dict[str, Any]:
+    """Evaluate one checkpoint; writes its results, CSV, figures and (optionally) sensitivity table."""
+    from depthnet import viz
+
+    model, _ = load_model(ckpt_path, map_location=ev["device"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    common = dict(
+        min_depth=float(ev["min_depth"]), max_depth=float(ev["max_depth"]), crop=ev["crop"],
+        flip_tta=bool(ev["flip_tta"]), resize_to_multiple=bool(ev["resize_to_multiple"]),
+        batch_size=int(ev["batch_size"]), num_workers=int(ev["num_workers"]), device=ev["device"],
+    )
+    figure_indices = _select_indices(len(dataset), int(ev["num_figure_images"]), int(ev["seed"]), ev.get("figure_indices")) if ev["figures"] else set()
+    out = run_inference(
+        model, dataset, **common, out_dir=out_dir, save_predictions=bool(ev["save_predictions"]),
+        figure_indices=figure_indices, error_stride=int(ev["error_stride"]) if ev["figures"] else 0,
+        targets=targets, desc=f"eval {model.config.name}",
+    )
+    metrics = out["metrics"]
+    result = {
+        "name": ev.get("name") or model.config.name,
+        "model": model.config.name,
+        "params": count_parameters(model),
+        "metrics": {k: metrics[k] for k in METRIC_KEYS},
+        "protocol": _protocol(ev, dataset_name, metrics, str(ckpt_path), ev["split"]),
+        "model_config": model.config.to_dict(),
+    }
+    write_per_image_csv(out_dir / "per_image.csv", out["per_image"])
+    if ev["figures"] and out["figure_samples"]:
+        viz.qualitative_grid(out["figure_samples"], float(ev["max_depth"]), out_dir / "figures" / "qualitative.png")
+        binned = viz.error_vs_distance(*out["error_samples"], bins=int(ev["error_bins"]),
+                                       out_path=out_dir / "figures" / "error_vs_distance.png",
+                                       min_depth=float(ev["min_depth"]), max_depth=float(ev["max_depth"]))
+        (out_dir / "figures" / "error_vs_distance.json").write_text(json.dumps(binned, indent=2))
+    if out["target_records"]:
+        from depthnet.distance import static_target_table
+
+        rows, md = static_target_table(out["target_records"])
+        result["static_targets"] = rows
+        (out_dir / "static_targets.md").write_text(md)
+    if ev["sensitivity"]:
+        result["sensitivity"] = run_sensitivity(model, dataset, ev, common, out_dir, metrics)
+    (out_dir / "results.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+def run_sensitivity(model, dataset, ev, common, out_dir: Path, normal_metrics) -> list[dict[str, Any]]:
+    """Metrics per perturbation scenario (normal, grayscale, blur, brightness, occlusion; papers/001)."""
+    from depthnet.data.perturb import SCENARIOS
+
+    rows = [{"scenario": "normal", "params": {}, "metrics": {k: normal_metrics[k] for k in METRIC_KEYS}}]
+    for name in ev["sensitivity_scenarios"]:
+        if name == "normal":
+            continue
+        if name not in SCENARIOS:
+            raise ValueError(f"eval.sensitivity_scenarios: unknown scenario {name!r}; known: {sorted(SCENARIOS)}")
+        params = dict(SCENARIOS[name])
+        params.update(dict(ev.get("sensitivity_params", {}).get(name, {}) or {}))
+        res = run_inference(model, PerturbedDataset(dataset, name, params), **common, desc=f"sensitivity {name}")
+        rows.append({"scenario": name, "params": params, "metrics": {k: res["metrics"][k] for k in METRIC_KEYS}})
+    (out_dir / "sensitivity.json").write_text(json.dumps(rows, indent=2))
+    md = scenario_table(rows)
+    (out_dir / "sensitivity.md").write_text(md)
+    with open(out_dir / "sensitivity.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["scenario", "parameters", *METRIC_KEYS])
+        for r in rows:
+            w.writerow([r["scenario"], json.dumps(r["params"]), *[r["metrics"][k] for k in METRIC_KEYS]])
+    print(md)
+    return rows
+
+
+def load_targets(path: str | Path) -> dict[str, list[dict[str, Any]]]:
+    """Static targets as JSON lines ``{"name": <sample name>, "box": [x1, y1, x2, y2],
+    "true_distance": metres (optional: default the ground-truth 17-point read-out)}``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"eval.targets: file not found: {path}")
+    targets: dict[str, list[dict[str, Any]]] = {}
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            box = [float(v) for v in rec["box"]]
+            if len(box) != 4:
+                raise ValueError("box needs 4 numbers")
+            targets.setdefault(str(rec["name"]), []).append({"box": box, "true_distance": rec.get("true_distance")})
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{path}:{lineno}: bad target line ({e}): {line[:80]}") from e
+    return targets
+
+
+def synthetic_targets(dataset, min_pixels: int = 200) -> dict[str, list[dict[str, Any]]]:
+    """Targets from the synthetic scenes' known boxes: each visible block of at least
+    `min_pixels` pixels, true distance = the exact ground-truth 17-point read-out."""
+    targets: dict[str, list[dict[str, Any]]] = {}
+    for i in range(len(dataset)):
+        _, _, meta = dataset.render(i)
+        name = dataset[i]["name"] if not hasattr(dataset, "split") else f"{dataset.split}_{i:06d}"
+        for b in meta["boxes"]:
+            if b["bbox"] is not None and b["pixels"] >= min_pixels and b["kind"] == "block":
+                targets.setdefault(name, []).append({"box": b["bbox"], "true_distance": None})
+    return targets
+
+
+def evaluate(cfg) -> list[dict[str, Any]]:
+    """Entry point behind ``evaluate.py``: every checkpoint of ``cfg.ckpt_path`` on ``cfg.data``."""
+    from omegaconf import OmegaConf
+
+    from depthnet import tables
+    from depthnet.data import build_dataset
+
+    ev = OmegaConf.to_container(cfg.eval, resolve=True)
+    ckpts = cfg.ckpt_path
+    ckpts = [ckpts] if isinstance(ckpts, str) else list(ckpts)
+    if not ckpts:
+        raise ValueError("ckpt_path: give at least one checkpoint")
+    for c in ckpts:
+        if not Path(c).is_file():
+            raise FileNotFoundError(f"ckpt_path: checkpoint not found: {c}")
+    if ev["batch_size"] < 1:
+        raise ValueError(f"eval.batch_size must be >= 1, got {ev['batch_size']}")
+    out_root = Path(cfg.paths.output_dir if ev.get("out_dir") is None else ev["out_dir"])
+    dataset = build_dataset(cfg.data, ev["split"])
+    dataset_name = str(cfg.data.get("name", "dataset"))
+    targets = None
+    if ev.get("targets") == "synthetic":
+        targets = synthetic_targets(dataset)
+    elif ev.get("targets"):
+        targets = load_targets(ev["targets"])
+    results = []
+    for i, ckpt in enumerate(ckpts):
+        out_dir = out_root if len(ckpts) == 1 else out_root / f"{i:02d}_{Path(ckpt).parent.parent.name or Path(ckpt).stem}"
+        results.append(evaluate_checkpoint(ckpt, dataset, ev, out_dir, dataset_name, targets))
+    table = tables.write_tables(results, out_root, include_published=bool(ev["include_published"]))
+    print(tables.to_markdown(table))
+    print(f"results: {out_root / 'results.json' if len(ckpts) == 1 else out_root}  table: {out_root / 'table.md'}")
+    return results
