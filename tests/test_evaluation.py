@@ -1,0 +1,126 @@
+"""Evaluation protocol end to end with known answers (an oracle "model" that reads the depth
+encoded in its input), TTA, bad input, tables and the evaluate.py entry point."""
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import Dataset
+
+from depthnet.evaluation import load_targets, run_inference, scenario_table
+from depthnet.metrics import compute_depth_metrics
+
+
+class DepthInImage(Dataset):
+    """Images whose red channel is depth / 10: an oracle can read the ground truth back."""
+
+    def __init__(self, n=3, h=64, w=96, empty_index=None, mismatch=False):
+        rng = np.random.default_rng(0)
+        self.depths = [rng.uniform(0.5, 9.0, size=(h, w)).astype(np.float32) for _ in range(n)]
+        if empty_index is not None:
+            self.depths[empty_index][:] = 0.0
+        self.mismatch = mismatch
+
+    def __len__(self):
+        return len(self.depths)
+
+    def __getitem__(self, i):
+        d = torch.from_numpy(self.depths[i])[None]
+        image = torch.cat([d / 10.0, torch.zeros_like(d), torch.zeros_like(d)])
+        depth = d[:, :-2] if self.mismatch else d
+        return {"image": image, "depth": depth, "focal": 100.0, "name": f"img_{i:03d}"}
+
+
+class Oracle(torch.nn.Module):
+    def __init__(self, factor=1.0, nan=False):
+        super().__init__()
+        self.factor, self.nan = factor, nan
+        self.config = SimpleNamespace(input_mean=(0.0, 0.0, 0.0), input_std=(1.0, 1.0, 1.0), name="oracle")
+
+    def forward(self, x):
+        out = x[:, :1] * 10.0 * self.factor
+        if self.nan:
+            out = out.clone()
+            out[..., 0, 0] = float("nan")
+        return out
+
+
+COMMON = dict(min_depth=1e-3, max_depth=10.0, crop=None)
+
+
+def test_oracle_gives_perfect_metrics():
+    res = run_inference(Oracle(), DepthInImage(), **COMMON, batch_size=2)
+    m = res["metrics"]
+    assert m["num_images"] == 3 and m["abs_rel"] == pytest.approx(0, abs=1e-6) and m["d1"] == 1.0
+
+
+def test_known_scale_factor_gives_hand_computed_metrics():
+    ds = DepthInImage()
+    m = run_inference(Oracle(factor=1.1), ds, **COMMON)["metrics"]
+    # pred = 1.1 gt, clipped at 10: compute by hand per image, then the mean over images
+    exp_rmse, exp_abs = [], []
+    for d in ds.depths:
+        p = np.clip(1.1 * d.astype(np.float64), 1e-3, 10.0)
+        exp_rmse.append(math.sqrt(np.mean((p - d) ** 2)))
+        exp_abs.append(np.mean(np.abs(p - d) / d))
+    assert m["rmse"] == pytest.approx(np.mean(exp_rmse), rel=1e-4)
+    assert m["abs_rel"] == pytest.approx(np.mean(exp_abs), rel=1e-4)
+    assert m["abs_rel"] < 0.1 + 1e-6  # clipping at 10 m only lowers it
+    assert m["d1"] == 1.0 and m["silog"] < 5.0  # a pure scale error is almost scale invariant
+
+
+def test_flip_tta_with_symmetric_oracle_is_unchanged():
+    a = run_inference(Oracle(1.2), DepthInImage(), **COMMON)["metrics"]
+    b = run_inference(Oracle(1.2), DepthInImage(), **COMMON, flip_tta=True)["metrics"]
+    assert b["rmse"] == pytest.approx(a["rmse"], rel=1e-6)
+
+
+def test_empty_images_are_skipped_and_nonfinite_counted():
+    res = run_inference(Oracle(), DepthInImage(empty_index=1), **COMMON)
+    assert res["metrics"]["num_images"] == 2 and res["metrics"]["skipped_no_valid"] == 1
+    assert [r["status"] for r in res["per_image"]] == ["ok", "no_valid_pixel", "ok"]
+    res = run_inference(Oracle(nan=True), DepthInImage(), **COMMON)
+    assert res["metrics"]["nonfinite"] == 3 and res["metrics"]["num_images"] == 0
+    assert res["metrics"]["abs_rel"] is None
+
+
+def test_bad_inputs_are_refused():
+    with pytest.raises(ValueError, match="empty"):
+        run_inference(Oracle(), DepthInImage(n=0), **COMMON)
+    with pytest.raises(ValueError, match="img_000: ground truth is"):
+        run_inference(Oracle(), DepthInImage(mismatch=True), **COMMON)
+
+
+def test_predictions_saved_as_uint16_mm(tmp_path):
+    import cv2
+
+    ds = DepthInImage(n=1)
+    run_inference(Oracle(), ds, **COMMON, out_dir=tmp_path, save_predictions=True)
+    png = cv2.imread(str(tmp_path / "predictions" / "img_000.png"), cv2.IMREAD_UNCHANGED)
+    assert png.dtype == np.uint16 and np.abs(png / 1000.0 - ds.depths[0]).max() <= 0.0006
+
+
+def test_static_targets_with_known_geometry():
+    ds = DepthInImage(n=1)
+    box = [10, 10, 40, 40]
+    res = run_inference(Oracle(1.1), ds, **COMMON, targets={"img_000": [{"box": box, "true_distance": None}]})
+    (rec,) = res["target_records"]
+    assert rec["estimate"] == pytest.approx(1.1 * rec["true_distance"], rel=1e-5)
+
+
+def test_load_targets_errors(tmp_path):
+    p = tmp_path / "t.jsonl"
+    p.write_text('{"name": "a", "box": [1, 2, 3, 4], "true_distance": 2.0}\n{"name": "b", "box": [1, 2]}\n')
+    with pytest.raises(ValueError, match="t.jsonl:2"):
+        load_targets(p)
+    with pytest.raises(FileNotFoundError):
+        load_targets(tmp_path / "nope.jsonl")
+
+
+def test_scenario_table_lists_parameters():
+    m = compute_depth_metrics(np.full((4, 4), 2.0), np.full((4, 4), 2.5), crop=None)
+    md = scenario_table([{"scenario": "normal", "params": {}, "metrics": m}, {"scenario": "blur", "params": {"sigma": 2.0}, "metrics": m}])
+    assert "| blur | sigma=2.0 |" in md and md.count("\n") == 4
