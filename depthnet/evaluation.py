@@ -225,6 +225,13 @@ def evaluate_checkpoint(ckpt_path: str, dataset: Dataset, ev: Mapping[str, Any],
         rows, md = static_target_table(out["target_records"])
         result["static_targets"] = rows
         (out_dir / "static_targets.md").write_text(md)
+        # predicted vs measured distances: the input of `python -m depthnet.calibration fit --pairs`
+        with open(out_dir / "distance_pairs.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["predicted", "measured", "name"])
+            for r in out["target_records"]:
+                if r["estimate"] is not None:
+                    w.writerow([f"{r['estimate']:.4f}", f"{r['true_distance']:.4f}", r["name"]])
     if ev["sensitivity"]:
         result["sensitivity"] = run_sensitivity(model, dataset, ev, common, out_dir, metrics)
     (out_dir / "results.json").write_text(json.dumps(result, indent=2))
