@@ -1,0 +1,42 @@
+# ONNX export of a trained checkpoint (docs/deployment.md).
+#   python export/onnx_export.py ckpt_path=CKPT output=model.onnx [key=value ...]
+# Every key below can be overridden on the command line, hydra style (parity.sizes='[[480,640]]').
+
+defaults:
+  - _self_
+  - override hydra/hydra_logging: disabled
+  - override hydra/job_logging: disabled
+
+ckpt_path: ???             # depthnet checkpoint (depthnet.checkpoint format); the network is rebuilt from it alone
+output: model.onnx         # fp32 model; reduced-precision variants go next to it as <stem>.<precision>.onnx
+exporter: torchscript      # torchscript (legacy tracer, ~2 s for B0) | dynamo (torch.export, ~30 s for B0); same numbers
+opset: 17                  # >= 17: LayerNormalization stays one op (REFERENCE §8)
+example_size: [64, 96]     # trace input H, W (multiples of 32); the exported sizes are dynamic anyway
+embed_preprocessing: false # true: input is one uint8 HxWx3 BGR frame; false: float32 NCHW normalised RGB
+resize_to_multiple: false  # true: the graph resizes any H, W >= 32 to the nearest multiple of 32 and the depth back
+calibration: null          # calibration YAML (python -m depthnet.calibration ...): embeds D_c = c_o + c_s * D
+check: true                # onnx.checker.check_model(full_check=True)
+provider: cpu              # ONNX Runtime execution provider for the checks: cpu | cuda | tensorrt
+report: null               # write a JSON report (metadata, parity, precision errors) here
+
+parity:                    # ONNX Runtime vs the PyTorch inference path; non-zero exit on failure
+  enabled: true
+  sizes: [[480, 640], [352, 480]]  # input H, W; the second size also runs batch + 1 (float input)
+  batch: 1
+  atol: 1.0e-3             # metres, max absolute error
+  seed: 0
+
+precisions: []             # reduced-precision variants: any of fp16, int8_dynamic, int8_static
+
+quantization:
+  size: [480, 640]         # frame size for calibration and for the error measurement
+  calibration_frames: 8    # int8_static: synthetic training-split frames (depthnet.data.synthetic)
+  eval_frames: 4           # error vs fp32 measured on synthetic validation-split frames
+  seed: 0
+  int8_ops: [MatMul, Conv] # ops quantised to int8 (null: every op onnxruntime can quantise)
+  fp16_head_fp32: false    # keep sigmoid * max_depth (+ correction) in fp32 in the fp16 model
+
+hydra:
+  output_subdir: null      # no .hydra/ folder, no log files: an export writes only its models
+  run:
+    dir: .
