@@ -1,0 +1,290 @@
+"""NYU Depth V2 in its three common layouts (file-format facts: REFERENCE §6, docs/data.md).
+
+- ``nyu``: the BTS layout. Training from the raw "sync" set (``sync/<scene>/rgb_XXXXX.jpg`` +
+  ``sync_depth_XXXXX.png``, uint16 mm), either through the BTS list (24,231 lines
+  ``/<scene>/rgb_XXXXX.jpg /<scene>/sync_depth_XXXXX.png 518.8579``) or by scanning the folder;
+  testing from the official 654 (``official_splits/test/<sceneType>/...``, 654-line list without
+  the leading slash, or a scan). `data/prepare_nyu.py` writes the official split in this layout.
+- ``nyu_densedepth``: DenseDepth's ``nyu_data.zip`` unpacked: ``data/nyu2_train.csv`` /
+  ``data/nyu2_test.csv`` with ``rgb,depth`` rows relative to the root. Depth encodings differ by
+  split (checked against DenseDepth's loaders, see docs/data.md): training PNGs are 8-bit,
+  0..255 = 0..10 m (metres = v / 255 * 10); test PNGs are uint16 millimetres (metres = v / 1000).
+  Both are config fields (``train_depth_encoding``, ``test_depth_encoding``, ``u8_depth_max``).
+- ``nyu_mat``: ``nyu_depth_v2_labeled.mat`` (MATLAB v7.3 = HDF5) read lazily with h5py plus
+  ``splits.mat`` (MATLAB v5, scipy): 795 train / 654 test of the 1449 labeled frames.
+
+Validation = held-out training scenes (`depthnet.data.pairs.split_train_val`).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from torch.utils.data import Dataset
+
+from depthnet.data.io import DataError, to_sample
+from depthnet.data.pairs import (NYU_FOCAL, DepthDecoder, Entry, PairDataset, flat_name, parse_list_file,
+                                 scan_bts_folder, scene_group, split_train_val, unique_names)
+
+NYU_HEIGHT, NYU_WIDTH = 480, 640
+NUM_LABELED, NUM_TRAIN, NUM_TEST = 1449, 795, 654
+
+
+def _resolve(root: str, path: str | None) -> str | None:
+    if path is None:
+        return None
+    path = os.path.expanduser(str(path))
+    return path if os.path.isabs(path) else os.path.join(root, path)
+
+
+# ----------------------------------------------------------------------------- BTS layout
+def read_scene_file(path: str | os.PathLike) -> dict[str, str]:
+    """``<rel rgb> <scene>`` lines (written by prepare_nyu as nyu_scenes.txt) -> mapping."""
+    out = {}
+    with open(path, encoding="utf-8") as fh:
+        for lineno, line in enumerate(fh, start=1):
+            parts = line.split()
+            if not parts:
+                continue
+            if len(parts) != 2:
+                raise DataError(f"{path} line {lineno}: expected '<rel rgb> <scene>', got {line.strip()!r}")
+            out[parts[0].lstrip("/")] = parts[1]
+    return out
+
+
+def build_nyu(cfg: dict[str, Any], split: str, augment: Callable | None = None) -> PairDataset:
+    """The BTS-layout dataset (config ``configs/data/nyu.yaml``)."""
+    root = os.path.expanduser(str(cfg["root"]))
+    focal = float(cfg.get("focal", NYU_FOCAL))
+    part = "test" if split == "test" else "train"
+    base = _resolve(root, cfg.get(f"{part}_dir") or "")
+    list_file = _resolve(root, cfg.get(f"{part}_list"))
+
+    scene_file = _resolve(root, cfg.get("scene_file"))
+    if scene_file is None:
+        guess = os.path.join(os.path.dirname(os.path.normpath(_resolve(root, cfg.get("train_dir") or ""))), "nyu_scenes.txt")
+        scene_file = guess if os.path.isfile(guess) else None
+    scenes = read_scene_file(scene_file) if scene_file else {}
+
+    def scene_of(rel: str) -> str:
+        return scenes.get(rel, rel.split("/")[0])
+
+    if list_file is not None:
+        entries = parse_list_file(list_file, base, focal, scene_of)
+    else:
+        entries = scan_bts_folder(base, focal)
+        if scenes:
+            entries = [Entry(e.rgb, e.depth, e.focal, e.name, scene_of(os.path.relpath(e.rgb, base).replace(os.sep, "/")),
+                             e.list_file, e.line) for e in entries]
+    if split != "test":
+        entries = split_train_val(entries, split, cfg.get("val"))
+    return PairDataset(entries, DepthDecoder(cfg.get("depth_encoding", "mm")), augment=augment,
+                       check_files=bool(cfg.get("check_files", False)),
+                       description=f"nyu {split} from {list_file or base}")
+
+
+# ----------------------------------------------------------------------------- DenseDepth layout
+def parse_csv(path: str, root: str, focal: float) -> list[Entry]:
+    """DenseDepth csv: ``<rgb>,<depth>`` rows relative to the root folder."""
+    if not os.path.isfile(path):
+        raise DataError(f"DenseDepth csv not found: {path} (unpack nyu_data.zip into data.root; "
+                        f"evaluating needs only data/nyu2_test.csv and data/nyu2_test/)")
+    entries = []
+    with open(path, newline="", encoding="utf-8") as fh:
+        for lineno, row in enumerate(csv.reader(fh), start=1):
+            row = [c.strip() for c in row if c.strip()]
+            if not row:
+                continue
+            if len(row) < 2:
+                raise DataError(f"{path} line {lineno}: expected '<rgb>,<depth>', got {row!r}")
+            rgb_rel, depth_rel = row[0].lstrip("/"), row[1].lstrip("/")
+            parts = rgb_rel.split("/")
+            # data/nyu2_train/<scene>_out/<n>.jpg  |  data/nyu2_test/<id>_colors.png
+            rel = "/".join(parts[2:]) if len(parts) > 2 and parts[0] == "data" else rgb_rel
+            scene = parts[-2] if len(parts) >= 4 else ""
+            entries.append(Entry(os.path.join(root, rgb_rel), os.path.join(root, depth_rel), focal,
+                                 flat_name(rel), scene, path, lineno))
+    if not entries:
+        raise DataError(f"DenseDepth csv has no rows: {path}")
+    return unique_names(entries)
+
+
+def build_nyu_densedepth(cfg: dict[str, Any], split: str, augment: Callable | None = None) -> PairDataset:
+    """DenseDepth / Kaggle ``nyu_data.zip`` layout (config ``configs/data/nyu_densedepth.yaml``)."""
+    root = os.path.expanduser(str(cfg["root"]))
+    part = "test" if split == "test" else "train"
+    csv_path = _resolve(root, cfg.get(f"{part}_csv", f"data/nyu2_{part}.csv"))
+    entries = parse_csv(csv_path, root, float(cfg.get("focal", NYU_FOCAL)))
+    if split != "test":
+        entries = split_train_val(entries, split, cfg.get("val"))
+    default = "mm" if part == "test" else "u8_scaled"
+    decoder = DepthDecoder(cfg.get(f"{part}_depth_encoding", default), cfg.get("u8_depth_max", 10.0))
+    return PairDataset(entries, decoder, augment=augment, check_files=bool(cfg.get("check_files", False)),
+                       description=f"nyu_densedepth {split} from {csv_path}, depth {decoder}")
+
+
+# ----------------------------------------------------------------------------- labeled .mat
+def mat_header(path: str) -> bytes:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(128)
+    except OSError as exc:
+        raise DataError(f"cannot read {path}: {exc}") from exc
+
+
+def open_labeled(path: str):
+    """Open ``nyu_depth_v2_labeled.mat`` with h5py, with errors that say what is wrong."""
+    import h5py
+
+    path = str(path)
+    if not os.path.isfile(path):
+        raise DataError(f"labeled .mat file not found: {path}")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        head = mat_header(path)
+        if head.startswith(b"MATLAB 5.0"):
+            raise DataError(f"{path} is a MATLAB v5 .mat file (like splits.mat), not the v7.3/HDF5 "
+                            f"nyu_depth_v2_labeled.mat; check the --labeled / --splits arguments") from exc
+        raise DataError(f"{path} is not a readable HDF5 / MATLAB v7.3 file (truncated or corrupt "
+                        f"download?): {exc}") from exc
+    return f
+
+
+def check_labeled(f, path: str, depth_key: str) -> int:
+    """Validate the official layout; returns the number of frames."""
+    need = ["images", depth_key, "sceneTypes"]
+    missing = [k for k in need if k not in f]
+    if missing:
+        raise DataError(f"{path} lacks the key(s) {missing} of nyu_depth_v2_labeled.mat (has {sorted(f.keys())})")
+    img, dep = f["images"], f[depth_key]
+    if img.ndim != 4 or img.shape[1:] != (3, NYU_WIDTH, NYU_HEIGHT):
+        raise DataError(f"{path}: 'images' has shape {img.shape}, expected (N, 3, 640, 480) (h5py order)")
+    if dep.shape != (img.shape[0], NYU_WIDTH, NYU_HEIGHT):
+        raise DataError(f"{path}: '{depth_key}' has shape {dep.shape}, expected ({img.shape[0]}, 640, 480)")
+    return int(img.shape[0])
+
+
+def read_cell_strings(f, key: str, path: str = "") -> list[str]:
+    """A MATLAB cell array of strings in a v7.3 file: object references to uint16 char codes."""
+    try:
+        refs = np.asarray(f[key]).reshape(-1)
+        return ["".join(chr(int(c)) for c in np.asarray(f[r]).reshape(-1)) for r in refs]
+    except Exception as exc:  # bad references, truncated file ...
+        raise DataError(f"{path}: cannot read the cell array {key!r}: {exc}") from exc
+
+
+def read_splits(path: str, num_frames: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``splits.mat`` -> 0-based (train, test) index arrays (the file is 1-based)."""
+    import scipy.io
+
+    path = str(path)
+    if not os.path.isfile(path):
+        raise DataError(f"splits file not found: {path}")
+    try:
+        mat = scipy.io.loadmat(path)
+    except NotImplementedError as exc:  # scipy's answer to v7.3 files
+        raise DataError(f"{path} is a MATLAB v7.3/HDF5 file, but splits.mat is MATLAB v5; "
+                        f"did you swap --labeled and --splits?") from exc
+    except Exception as exc:
+        raise DataError(f"{path} is not a readable MATLAB v5 .mat file (truncated or corrupt?): {exc}") from exc
+    missing = [k for k in ("trainNdxs", "testNdxs") if k not in mat]
+    if missing:
+        raise DataError(f"{path} lacks {missing}; expected splits.mat with trainNdxs and testNdxs "
+                        f"(has {sorted(k for k in mat if not k.startswith('__'))})")
+    train = np.asarray(mat["trainNdxs"]).reshape(-1).astype(np.int64) - 1
+    test = np.asarray(mat["testNdxs"]).reshape(-1).astype(np.int64) - 1
+    for name, idx in (("trainNdxs", train), ("testNdxs", test)):
+        if idx.size == 0 or idx.min() < 0 or (num_frames is not None and idx.max() >= num_frames):
+            raise DataError(f"{path}: {name} must be 1-based indices into the {num_frames or '?'} labeled frames "
+                            f"(range {idx.min() + 1 if idx.size else '-'}..{idx.max() + 1 if idx.size else '-'})")
+    if np.intersect1d(train, test).size:
+        raise DataError(f"{path}: trainNdxs and testNdxs overlap")
+    return train, test
+
+
+class NYUMat(Dataset):
+    """The labeled 1449 frames read straight from the .mat (lazily, one frame per item).
+
+    The HDF5 handle is opened on first use in each process (and dropped when pickled), so the
+    dataset is safe with DataLoader workers under fork and spawn. ``depth``: ``raw``
+    (``rawDepths``, holes = 0: the standard test ground truth) or ``filled`` (in-painted
+    ``depths``).
+    """
+
+    def __init__(self, labeled: str, splits: str, split: str = "test", depth: str = "raw",
+                 val_cfg: dict | None = None, focal: float = NYU_FOCAL, augment: Callable | None = None):
+        if depth not in ("raw", "filled"):
+            raise ValueError(f"nyu_mat depth must be 'raw' or 'filled', got {depth!r}")
+        self.path = str(labeled)
+        self.depth_key = "rawDepths" if depth == "raw" else "depths"
+        self.focal = float(focal)
+        self.augment = augment
+        with open_labeled(self.path) as f:
+            n = check_labeled(f, self.path, self.depth_key)
+            self.scene_types = read_cell_strings(f, "sceneTypes", self.path)
+            scenes = read_cell_strings(f, "scenes", self.path) if "scenes" in f else None
+        train, test = read_splits(splits, n)
+        self.frame_scenes = scenes or [f"{t}_{i:05d}" for i, t in enumerate(self.scene_types)]
+        if split == "test":
+            self.indices = [int(i) for i in test]
+        else:
+            entries = [Entry("", "", self.focal, str(int(i)), self.frame_scenes[int(i)]) for i in train]
+            self.indices = [int(e.name) for e in split_train_val(entries, split, val_cfg)]
+        self.split = split
+        self._file = None
+        self._pid = None
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_file"], state["_pid"] = None, None  # h5py handles do not survive pickling / fork
+        return state
+
+    def _h5(self):
+        if self._file is None or self._pid != os.getpid():
+            self._file = open_labeled(self.path)
+            self._pid = os.getpid()
+        return self._file
+
+    def name(self, index: int) -> str:
+        i = self.indices[index]
+        return f"{self.scene_types[i]}_rgb_{i:05d}"  # = the prepared BTS-layout name
+
+    def load(self, index: int) -> tuple[np.ndarray, np.ndarray, float]:
+        i = self.indices[index]
+        f = self._h5()
+        try:
+            rgb = np.ascontiguousarray(np.asarray(f["images"][i]).transpose(2, 1, 0))
+            depth = np.ascontiguousarray(np.asarray(f[self.depth_key][i], dtype=np.float32).T)
+        except Exception as exc:
+            raise DataError(f"{self.path}: cannot read labeled frame {i} (0-based): {exc}") from exc
+        return rgb, depth, self.focal
+
+    def __getitem__(self, index: int) -> dict:
+        rgb, depth, focal = self.load(index)
+        sample = to_sample(rgb, depth, focal, self.name(index))
+        if self.augment is not None:
+            sample = self.augment(sample)
+        return sample
+
+    def __repr__(self) -> str:
+        return f"NYUMat({len(self)} {self.split} frames of {self.path}, {self.depth_key})"
+
+
+def build_nyu_mat(cfg: dict[str, Any], split: str, augment: Callable | None = None) -> NYUMat:
+    root = os.path.expanduser(str(cfg.get("root") or "."))
+    return NYUMat(_resolve(root, cfg.get("labeled", "nyu_depth_v2_labeled.mat")),
+                  _resolve(root, cfg.get("splits", "splits.mat")), split=split,
+                  depth=cfg.get("depth", "raw"), val_cfg=cfg.get("val"),
+                  focal=float(cfg.get("focal", NYU_FOCAL)), augment=augment)
+
+
+__all__ = ["build_nyu", "build_nyu_densedepth", "build_nyu_mat", "NYUMat", "open_labeled", "read_splits",
+           "read_cell_strings", "check_labeled", "scene_group", "NUM_TRAIN", "NUM_TEST", "NUM_LABELED"]
