@@ -72,7 +72,7 @@ class ParityError(RuntimeError):
 
 # ----------------------------------------------------------------------------- the graph
 def _round_to_multiple(n, multiple: int = SIZE_MULTIPLE):
-    """Nearest multiple of `multiple`, ties to even: equals `fit_size` for n >= multiple / 2.
+    """Nearest multiple of `multiple`, ties to even: equals `fit_size` for n > multiple / 2.
 
     Integer ops only (``//``, ``%``, ``+``), so tracing and torch.export record them on the
     dynamic input size instead of baking a constant: with n = q*m + r, subtracting 1 from the
