@@ -1,0 +1,92 @@
+"""Ground-station runner: depth + box distances from an exported ONNX model on a frame stream.
+
+    python export/ground_station.py --model model.onnx --source SRC [--boxes boxes.jsonl]
+        [--calibration calib.yaml] [--pitch DEG] [--mount-offset DEG] [--focal PX]
+        [--camera-height M] [--out out.jsonl] [--video out.mp4] [--max-frames N]
+
+SRC: a video file, an image folder, a camera index (0), a stream URL, or ``synthetic``
+(procedural rooms with their boxes: runs with nothing downloaded). Schemas of the boxes file
+and of the output lines: depthnet/ground_station.py and docs/deployment.md. Exit status 0 when
+the source ended (even with skipped frames), 2 on a bad model/source/boxes file/option.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HxW, e.g. 480x640, got {text!r}") from None
+    return h, w
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python export/ground_station.py", description=__doc__.split("\n")[0])
+    p.add_argument("--model", required=True, help="ONNX model written by export/onnx_export.py (fp32, fp16 or int8)")
+    p.add_argument("--source", required=True, help="video file | image folder | camera index | stream URL | synthetic")
+    p.add_argument("--boxes", help="detections, JSON lines {\"frame\"|\"timestamp\", \"boxes\": [{x1,y1,x2,y2,label,score}]}")
+    p.add_argument("--box-tolerance", type=float, default=None, help="seconds for matching 'timestamp' lines (default: half a frame period)")
+    p.add_argument("--calibration", help="calibration YAML (c_o, c_s); ignored if the model embeds the same correction, refused if it embeds another")
+    p.add_argument("--pitch", type=float, default=None, help="camera pitch in degrees, down positive (default 0; synthetic: the rendered camera's)")
+    p.add_argument("--mount-offset", type=float, default=0.0, help="camera mounting offset angle in degrees, added to the pitch")
+    p.add_argument("--focal", type=float, default=None, help="focal length in px for the bearing (default: the paper's 700.819 px scaled to the frame width)")
+    p.add_argument("--camera-height", type=float, default=None, help="metres above the ground: per-frame ground-plane scale recovery (papers/002)")
+    p.add_argument("--out", help="write the per-frame JSON lines here (default: standard output)")
+    p.add_argument("--summary", help="also write the end-of-run summary as JSON here")
+    p.add_argument("--video", help="write a [frame | colourised depth] video with boxes and distances (.mp4: mp4v, .avi: MJPG)")
+    p.add_argument("--depth-range", type=float, default=None, help="colour range of the video in metres (default: the model's max depth)")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after N received frames (synthetic default: 30)")
+    p.add_argument("--fps", type=float, default=None, help="nominal source frame rate (default: the video's, else 30)")
+    p.add_argument("--synthetic-size", type=parse_size, default=(480, 640), help="HxW of synthetic frames (default 480x640)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic sequence")
+    p.add_argument("--provider", default="cpu", choices=["cpu", "cuda", "tensorrt"], help="ONNX Runtime execution provider")
+    p.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads (default: physical cores)")
+    p.add_argument("--log-every", type=int, default=10, help="console FPS line every N processed frames (0: off)")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from depthnet.calibration import LinearCorrection
+    from depthnet.export import ModelInputError, OnnxDepthModel, ProviderUnavailableError
+    from depthnet.ground_station import BoxesFileError, BoxIndex, RunnerOptions, SourceError, open_source, run
+
+    try:
+        model = OnnxDepthModel(args.model, args.provider, threads=args.threads)
+        correction = LinearCorrection.from_yaml(args.calibration) if args.calibration else None
+        source = open_source(args.source, fps=args.fps, max_frames=args.max_frames, synthetic_size=args.synthetic_size, seed=args.seed)
+        boxes = None
+        if args.boxes:
+            tol = args.box_tolerance if args.box_tolerance is not None else 0.5 / source.fps
+            boxes = BoxIndex.load(args.boxes, tolerance=tol)
+        options = RunnerOptions(
+            pitch_deg=args.pitch, mount_offset_deg=args.mount_offset, focal_px=args.focal,
+            camera_height=args.camera_height, correction=correction, depth_range=args.depth_range,
+            max_frames=args.max_frames, log_every=args.log_every,
+        )
+        print(f"[ground-station] {model.meta.model_name} {model.meta.precision} ({model.meta.input_dtype} {model.meta.input_layout} input) "
+              f"on {', '.join(model.providers)}; source {source.name}", file=sys.stderr)
+        out = open(args.out, "w") if args.out else sys.stdout
+        try:
+            summary = run(model, source, boxes=boxes, options=options, out=out, video=args.video)
+        finally:
+            if args.out:
+                out.close()
+    except (FileNotFoundError, ModelInputError, ProviderUnavailableError, SourceError, BoxesFileError, ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(summary.text(), file=sys.stderr)
+    if args.summary:
+        Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.summary).write_text(json.dumps(summary.to_dict(), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
