@@ -1,0 +1,279 @@
+"""Ground-station runner on small generated inputs (depthnet_b0 exported to ONNX, 64x96 frames):
+a video file, an image folder with a corrupt frame and out-of-frame boxes, the synthetic
+source with scale recovery, the boxes file validation and the never-twice correction rule."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from depthnet.calibration import LinearCorrection
+from depthnet.data.synthetic import render_scene
+from depthnet.distance import box_distance
+from depthnet.export import ModelInputError, OnnxDepthModel, export_onnx
+from depthnet.ground_station import (
+    BoxesFileError,
+    BoxIndex,
+    CaptureSource,
+    FolderSource,
+    Frame,
+    FrameSource,
+    RunnerOptions,
+    SyntheticSource,
+    resolve_correction,
+    run,
+)
+from depthnet.models import build_model
+
+ROOT = Path(__file__).resolve().parents[1]
+H, W = 64, 96
+OUT_KEYS = {"frame", "timestamp", "latency_ms", "boxes"}
+BOX_KEYS = {"label", "score", "box", "distance", "horizontal_distance", "bearing"}
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    torch.manual_seed(0)
+    net = build_model("depthnet_b0").eval()
+    d = tmp_path_factory.mktemp("gs")
+    plain, frame = d / "plain.onnx", d / "frame.onnx"
+    export_onnx(net, plain)
+    export_onnx(net, frame, embed_preprocessing=True, correction=LinearCorrection(0.2, 1.05))
+    return plain, frame
+
+
+def cli_main(argv: list[str]) -> int:
+    """export/ground_station.py's main(), loaded from its file (export/ is not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("ground_station_cli", ROOT / "export" / "ground_station.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main(argv)
+
+
+def frames(n: int, h: int = H, w: int = W) -> list[np.ndarray]:
+    return [np.ascontiguousarray(render_scene(i, h, w)[0][:, :, ::-1]) for i in range(n)]
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def check_schema(lines: list[dict]) -> None:
+    for line in lines:
+        assert OUT_KEYS <= set(line)
+        assert isinstance(line["frame"], int) and line["latency_ms"] > 0
+        for b in line["boxes"]:
+            assert BOX_KEYS <= set(b) and len(b["box"]) == 4
+            for key in ("distance", "horizontal_distance", "bearing"):
+                assert b[key] is None or math.isfinite(b[key])
+
+
+def write_boxes(path: Path, lines: list) -> Path:
+    path.write_text("\n".join(line if isinstance(line, str) else json.dumps(line) for line in lines) + "\n")
+    return path
+
+
+def test_runner_on_video_file(models, tmp_path):
+    plain, _ = models
+    video = tmp_path / "in.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (W, H))
+    for f in frames(4):
+        writer.write(f)
+    writer.release()
+    boxes = write_boxes(tmp_path / "boxes.jsonl", [
+        {"frame": 1, "boxes": [{"x1": 10, "y1": 10, "x2": 50, "y2": 60, "label": "person", "score": 0.9}]},
+        {"timestamp": 3 / 30, "boxes": [{"x1": 40, "y1": 5, "x2": 90, "y2": 40, "label": "person", "score": 0.8}]},
+    ])
+    out = tmp_path / "out.jsonl"
+    rc = cli_main(["--model", str(plain), "--source", str(video), "--boxes", str(boxes), "--pitch", "20", "--mount-offset", "10",
+               "--focal", "100", "--out", str(out), "--video", str(tmp_path / "depth.avi"), "--summary", str(tmp_path / "s.json")])
+    assert rc == 0
+    lines = read_jsonl(out)
+    check_schema(lines)
+    assert [line["frame"] for line in lines] == [0, 1, 2, 3]
+    assert lines[0]["boxes"] == [] and len(lines[1]["boxes"]) == 1 and len(lines[3]["boxes"]) == 1  # frame and timestamp keys
+    b = lines[1]["boxes"][0]
+    assert b["distance"] > 0 and b["horizontal_distance"] == pytest.approx(b["distance"] * math.cos(math.radians(30)), abs=1e-3)
+    assert b["bearing"] == pytest.approx(math.degrees(math.atan2(W / 2 - 30, 100)), abs=1e-3)
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["frames_received"] == 4 and summary["frames_processed"] == 4 and summary["frames_skipped"] == 0
+    assert summary["data_utilisation"] == 1.0 and summary["publication_rate_hz"] > 0
+    assert summary["latency_ms_p50"] <= summary["latency_ms_p90"] <= summary["latency_ms_p99"]
+    cap = cv2.VideoCapture(str(tmp_path / "depth.avi"))
+    ok, vis = cap.read()
+    assert ok and vis.shape == (H, 2 * W, 3)  # [frame | colourised depth]
+
+
+def test_runner_on_folder_with_corrupt_frame_and_bad_boxes(models, tmp_path):
+    plain, _ = models
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    imgs = frames(3)
+    cv2.imwrite(str(folder / "000.png"), imgs[0])
+    (folder / "001.jpg").write_bytes(b"\xff\xd8 garbage, not a jpeg")
+    cv2.imwrite(str(folder / "002.png"), imgs[1])
+    cv2.imwrite(str(folder / "003.png"), cv2.resize(imgs[2], (100, 70)))  # not a multiple of 32: resized and back
+    boxes = write_boxes(tmp_path / "boxes.jsonl", [
+        {"frame": 0, "boxes": [
+            {"x1": 10, "y1": 10, "x2": 40, "y2": 50, "label": "person", "score": 0.9},
+            {"x1": 70, "y1": -30, "x2": 140, "y2": 30, "label": "partly out"},
+            {"x1": 200, "y1": 200, "x2": 260, "y2": 260, "label": "outside"},
+            {"x1": 30, "y1": 30, "x2": 30, "y2": 50, "label": "empty"},
+        ]},
+        {"frame": 3, "boxes": [{"x1": 0, "y1": 0, "x2": 100, "y2": 70}]},
+    ])
+    model = OnnxDepthModel(plain)
+    out = tmp_path / "out.jsonl"
+    with out.open("w") as f:
+        summary = run(model, FolderSource(folder),
+                      boxes=BoxIndex.load(boxes), out=f, options=RunnerOptions(log_every=0))
+    lines = read_jsonl(out)
+    check_schema(lines)
+    assert [line["frame"] for line in lines] == [0, 2, 3]  # the corrupt frame 1 has no line
+    assert summary.frames_received == 4 and summary.frames_processed == 3 and summary.frames_skipped == 1
+    assert summary.skip_reasons == {"unreadable": 1} and summary.data_utilisation == pytest.approx(0.75)
+    inside, partly, outside, empty = lines[0]["boxes"]
+    assert inside["distance"] is not None and partly["distance"] is not None  # clipped to the frame
+    assert partly["box"] == [70.0, -30.0, 140.0, 30.0]  # reported as given
+    for b in (outside, empty):
+        assert b["distance"] is None and b["horizontal_distance"] is None and b["bearing"] is None
+    assert summary.boxes == 5 and summary.boxes_without_distance == 2
+    # the partly-out box reads the same pixels as the box clipped by hand
+    depth = model.predict(imgs[0])
+    assert partly["distance"] == pytest.approx(box_distance(depth, (70, 0, 96, 30)), abs=1e-3)
+    assert lines[2]["boxes"][0]["distance"] is not None  # 70x100 frame
+
+
+class StubSource(FrameSource):
+    """What a flaky VideoCapture delivers: None frames, an empty array, a grey frame."""
+
+    name = "stub"
+
+    def __init__(self, images):
+        self.images = images
+
+    def __iter__(self):
+        from depthnet.ground_station import as_bgr
+
+        for i, raw in enumerate(self.images):
+            image, reason = as_bgr(raw)
+            yield Frame(i, i / 30, image, reason)
+        self.end_reason = "stream lost"
+
+
+def test_bad_frames_are_skipped_and_counted(models):
+    plain, _ = models
+    good = frames(1)[0]
+    source = StubSource([good, None, np.zeros((0, 0, 3), np.uint8), cv2.cvtColor(good, cv2.COLOR_BGR2GRAY), good])
+    summary = run(OnnxDepthModel(plain), source, options=RunnerOptions(log_every=0))
+    assert summary.frames_received == 5 and summary.frames_processed == 3
+    assert summary.skip_reasons == {"unreadable": 1, "empty": 1} and summary.end_reason == "stream lost"
+
+
+def test_inference_error_on_one_frame_does_not_stop_the_runner(models):
+    plain, _ = models
+    model = OnnxDepthModel(plain)
+    real_predict = model.predict
+    calls = {"n": 0}
+
+    def flaky(frame):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise RuntimeError("decoder glitch")
+        return real_predict(frame)
+
+    model.predict = flaky
+    summary = run(model, StubSource(frames(3)), options=RunnerOptions(log_every=0))
+    assert summary.frames_processed == 2 and summary.skip_reasons == {"inference_error": 1}
+
+
+def test_video_capture_end_of_file(tmp_path):
+    video = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
+    for f in frames(2):
+        writer.write(f)
+    writer.release()
+    src = CaptureSource(str(video))
+    got = list(src)
+    assert [f.image is not None for f in got] == [True, True] and src.end_reason == "end of video" and src.fps == 10
+
+
+def test_synthetic_source_with_scale_and_embedded_correction(models, tmp_path):
+    _, frame_model = models
+    model = OnnxDepthModel(frame_model)
+    assert model.meta.embedded_preprocessing and model.meta.correction_embedded
+    out = tmp_path / "syn.jsonl"
+    with out.open("w") as f:
+        summary = run(model, SyntheticSource(2, H, W), out=f, options=RunnerOptions(camera_height=1.0, log_every=0))
+    lines = read_jsonl(out)
+    check_schema(lines)
+    assert len(lines) == 2 and all("scale" in line for line in lines)
+    assert all("gt_distance" in b for line in lines for b in line["boxes"])
+    assert summary.scale_recovery and "embedded" in summary.correction
+
+
+def test_correction_is_never_applied_twice(models, tmp_path):
+    plain, frame_model = models
+    embedded = OnnxDepthModel(frame_model)
+    assert resolve_correction(embedded, None)[0] is None
+    assert resolve_correction(embedded, LinearCorrection(0.2, 1.05))[0] is None  # same one: not again
+    with pytest.raises(ValueError, match="correct twice"):
+        resolve_correction(embedded, LinearCorrection(1.29, -0.89))
+    host = LinearCorrection(0.5, 2.0)
+    model = OnnxDepthModel(plain)
+    assert resolve_correction(model, host)[0] is host
+    box = [{"frame": 0, "boxes": [{"x1": 10, "y1": 10, "x2": 60, "y2": 50}]}]
+    index = BoxIndex.load(write_boxes(tmp_path / "b.jsonl", box))
+    raw = run(model, StubSource(frames(1)), boxes=index, out=(o1 := _Sink()), options=RunnerOptions(log_every=0))
+    cor = run(model, StubSource(frames(1)), boxes=index, out=(o2 := _Sink()), options=RunnerOptions(correction=host, log_every=0))
+    assert raw.frames_processed == cor.frames_processed == 1
+    d_raw, d_cor = o1.lines[0]["boxes"][0]["distance"], o2.lines[0]["boxes"][0]["distance"]
+    assert d_cor == pytest.approx(0.5 + 2.0 * d_raw, abs=1e-3)
+
+
+class _Sink:
+    def __init__(self):
+        self.lines = []
+
+    def write(self, text):
+        self.lines += [json.loads(t) for t in text.splitlines() if t.strip()]
+
+    def flush(self):
+        pass
+
+
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ("{not json", "not valid JSON"),
+        ('{"frame": 1, "boxes": [{"x1": 1, "y1": 2, "x2": 3}]}', "missing y2"),
+        ('{"frame": -1, "boxes": []}', "non-negative integer"),
+        ('{"boxes": []}', "'frame'"),
+        ('{"frame": 2, "boxes": [{"x1": "a", "y1": 2, "x2": 3, "y2": 4}]}', "x1 must be a finite number"),
+        ('{"frame": 2, "boxes": {"x1": 1}}', "'boxes' must be a list"),
+    ],
+)
+def test_bad_boxes_lines_name_file_and_line(tmp_path, line, message):
+    path = write_boxes(tmp_path / "boxes.jsonl", ['{"frame": 0, "boxes": []}', line])
+    with pytest.raises(BoxesFileError, match=message) as err:
+        BoxIndex.load(path)
+    assert f"{path}:2" in str(err.value)
+
+
+def test_model_without_depthnet_metadata_is_refused(tmp_path):
+    path = tmp_path / "other.onnx"
+    with warnings.catch_warnings():  # the legacy exporter's deprecation notice (torch >= 2.9)
+        warnings.simplefilter("ignore")
+        torch.onnx.export(torch.nn.Conv2d(3, 1, 1), (torch.randn(1, 3, 32, 32),), str(path), dynamo=False, opset_version=17)
+    with pytest.raises(ModelInputError, match="not a depthnet export"):
+        OnnxDepthModel(path)
+    assert cli_main(["--model", str(path), "--source", "synthetic", "--max-frames", "1"]) == 2
