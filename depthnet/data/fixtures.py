@@ -3,7 +3,7 @@
 Frames come from the synthetic renderer, so depth is exact and images carry structure. Writers:
 
 - `write_labeled_mat`: an HDF5 file in the official ``nyu_depth_v2_labeled.mat`` layout
-  (``images`` (N, 3, 640, 480) uint8, ``depths`` / ``rawDepths`` (N, 640, 480) float32 metres,
+  (a 512-byte MATLAB v7.3 text header in the HDF5 user block, ``images`` (N, 3, 640, 480) uint8, ``depths`` / ``rawDepths`` (N, 640, 480) float32 metres,
   ``sceneTypes`` / ``scenes`` as cell arrays: (1, N) object references to uint16 (len, 1) char
   codes under ``#refs#``, as MATLAB v7.3 writes them);
 - `write_splits_mat`: ``splits.mat`` in MATLAB v5 (scipy), 1-based uint16 (k, 1) indices;
@@ -69,12 +69,15 @@ def write_labeled_mat(path: str | os.PathLike, n: int = 6, scene_types: Sequence
     rgb = np.stack([p[0] for p in pairs])
     depth = np.stack([p[1] for p in pairs])
     raw = np.stack([with_holes(d, seed + i) for i, d in enumerate(depth)])
-    with h5py.File(path, "w") as f:
+    with h5py.File(path, "w", userblock_size=512) as f:
         f.create_dataset("images", data=rgb.transpose(0, 3, 2, 1))      # (N, 3, 640, 480)
         f.create_dataset("depths", data=depth.transpose(0, 2, 1))       # (N, 640, 480)
         f.create_dataset("rawDepths", data=raw.transpose(0, 2, 1))
         _cell_strings(f, "sceneTypes", scene_types)
         _cell_strings(f, "scenes", scenes)
+    with open(path, "r+b") as fh:  # MATLAB v7.3 files carry a text header in the HDF5 user block
+        text = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Mon Jan  1 00:00:00 2024 HDF5 schema 1.00 ."
+        fh.write(text.ljust(116) + bytes(8) + b"\x00\x02" + b"IM")  # subsys offset, version 0x0200, endian
     return {"rgb": rgb, "depth": depth, "raw": raw, "scene_types": scene_types, "scenes": scenes}
 
 

@@ -187,10 +187,11 @@ def read_splits(path: str, num_frames: int | None = None) -> tuple[np.ndarray, n
         raise DataError(f"splits file not found: {path}")
     try:
         mat = scipy.io.loadmat(path)
-    except NotImplementedError as exc:  # scipy's answer to v7.3 files
-        raise DataError(f"{path} is a MATLAB v7.3/HDF5 file, but splits.mat is MATLAB v5; "
-                        f"did you swap --labeled and --splits?") from exc
-    except Exception as exc:
+    except Exception as exc:  # NotImplementedError for v7.3, ValueError / OSError / zlib errors otherwise
+        head = mat_header(path)
+        if head.startswith(b"MATLAB 7.3") or head.startswith(b"\x89HDF") or isinstance(exc, NotImplementedError):
+            raise DataError(f"{path} is a MATLAB v7.3/HDF5 file (like nyu_depth_v2_labeled.mat), but splits.mat "
+                            f"is MATLAB v5; check the --labeled / --splits arguments") from exc
         raise DataError(f"{path} is not a readable MATLAB v5 .mat file (truncated or corrupt?): {exc}") from exc
     missing = [k for k in ("trainNdxs", "testNdxs") if k not in mat]
     if missing:

@@ -321,8 +321,8 @@ def camera_rotation(pitch_deg: float, yaw_deg: float, roll_deg: float = 0.0) -> 
     """Camera-to-world rotation; columns are the camera x (right), y (down), z (forward) axes."""
     p, y, r = (math.radians(a) for a in (pitch_deg, yaw_deg, roll_deg))
     fwd = np.array([math.sin(y) * math.cos(p), math.sin(p), math.cos(y) * math.cos(p)])
-    right = np.array([math.cos(y), 0.0, -math.sin(y)])
-    down = np.cross(right, fwd)
+    right = np.array([-math.cos(y), 0.0, math.sin(y)])
+    down = np.cross(fwd, right)  # right x down = forward: a proper rotation (det +1)
     if r:
         c, s = math.cos(r), math.sin(r)
         right, down = c * right + s * down, -s * right + c * down
