@@ -248,7 +248,7 @@ def run_sensitivity(model, dataset, ev, common, out_dir: Path, normal_metrics) -
             continue
         if name not in SCENARIOS:
             raise ValueError(f"eval.sensitivity_scenarios: unknown scenario {name!r}; known: {sorted(SCENARIOS)}")
-        params = dict(SCENARIOS[name])
+        params = dict(SCENARIOS[name][1])
         params.update(dict(ev.get("sensitivity_params", {}).get(name, {}) or {}))
         res = run_inference(model, PerturbedDataset(dataset, name, params), **common, desc=f"sensitivity {name}")
         rows.append({"scenario": name, "params": params, "metrics": {k: res["metrics"][k] for k in METRIC_KEYS}})

@@ -124,3 +124,81 @@ def test_scenario_table_lists_parameters():
     m = compute_depth_metrics(np.full((4, 4), 2.0), np.full((4, 4), 2.5), crop=None)
     md = scenario_table([{"scenario": "normal", "params": {}, "metrics": m}, {"scenario": "blur", "params": {"sigma": 2.0}, "metrics": m}])
     assert "| blur | sigma=2.0 |" in md and md.count("\n") == 4
+
+
+CONFIGS = str((__import__("pathlib").Path(__file__).resolve().parents[1] / "configs"))
+
+
+def compose_eval(overrides):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        return compose(config_name="eval", overrides=overrides)
+
+
+@pytest.fixture(scope="module")
+def b0_checkpoint(tmp_path_factory):
+    from depthnet.checkpoint import model_checkpoint, save_checkpoint
+    from depthnet.models import build_model
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ck") / "run" / "checkpoints" / "best.pt"
+    return save_checkpoint(path, model_checkpoint(build_model("depthnet_b0")))
+
+
+SMALL = ["data=synthetic", "data.height=64", "data.width=96", "data.num_test=3", "eval.num_figure_images=2"]
+
+
+def test_evaluate_end_to_end_on_synthetic_scenes(tmp_path, b0_checkpoint):
+    import cv2
+
+    from depthnet.evaluation import evaluate
+
+    cfg = compose_eval(SMALL + [f"ckpt_path={b0_checkpoint}", f"eval.out_dir={tmp_path}", "eval.targets=synthetic",
+                                "eval.save_predictions=true", "eval.sensitivity=true"])
+    (res,) = evaluate(cfg)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["metrics"] == res["metrics"] and saved["params"] == 6_902_119
+    p = saved["protocol"]
+    assert p["num_images"] == 3 and p["crop"] is None and p["tta"] is None and p["dataset"] == "synthetic"
+    assert p["checkpoint"] == str(b0_checkpoint) and saved["model"] == "depthnet_b0"
+    assert all(0 <= saved["metrics"][k] <= 1 for k in ("d1", "d2", "d3"))
+    table = (tmp_path / "table.md").read_text()
+    assert "GLPDepth" in table and "published" in table and "depthnet_b0" in table and "Protocol" in table
+    assert (tmp_path / "table.tex").exists() and (tmp_path / "table.csv").exists()
+    assert len((tmp_path / "per_image.csv").read_text().splitlines()) == 4
+    assert cv2.imread(str(tmp_path / "figures" / "qualitative.png")) is not None
+    assert cv2.imread(str(tmp_path / "figures" / "error_vs_distance.png")) is not None
+    assert len(list((tmp_path / "predictions").glob("*.png"))) == 3
+    sens = json.loads((tmp_path / "sensitivity.json").read_text())
+    assert [r["scenario"] for r in sens] == ["normal", "grayscale", "blur", "brightness", "occlusion"]
+    assert sens[0]["metrics"] == saved["metrics"]
+    assert sens[1]["metrics"]["rmse"] != sens[0]["metrics"]["rmse"]  # the perturbation changed the input
+    assert saved["static_targets"] and (tmp_path / "static_targets.md").exists()
+    pairs = (tmp_path / "distance_pairs.csv").read_text().splitlines()
+    assert pairs[0] == "predicted,measured,name" and len(pairs) == 1 + 6  # 6 visible blocks in these 3 frames
+
+
+def test_evaluate_two_checkpoints_and_flip_tta(tmp_path, b0_checkpoint):
+    from depthnet.evaluation import evaluate
+
+    cfg = compose_eval(SMALL + [f"ckpt_path=[{b0_checkpoint},{b0_checkpoint}]", f"eval.out_dir={tmp_path}",
+                                "eval.flip_tta=true", "eval.figures=false", "eval.include_published=false"])
+    results = evaluate(cfg)
+    assert len(results) == 2 and results[0]["protocol"]["tta"] == "flip"
+    assert len(list(tmp_path.glob("*/results.json"))) == 2
+    assert "GLPDepth" not in (tmp_path / "table.md").read_text()
+
+
+def test_evaluate_refuses_missing_and_foreign_checkpoints(tmp_path, b0_checkpoint):
+    from depthnet.checkpoint import model_checkpoint, save_checkpoint
+    from depthnet.evaluation import evaluate
+    from depthnet.models import build_model
+
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        evaluate(compose_eval(SMALL + [f"ckpt_path={tmp_path / 'nope.pt'}", f"eval.out_dir={tmp_path}"]))
+    state = model_checkpoint(build_model("glpdepth_b0"))
+    state["model_config"] = build_model("depthnet_b0").config.to_dict()
+    bad = save_checkpoint(tmp_path / "bad.pt", state)
+    with pytest.raises(ValueError, match="missing keys"):
+        evaluate(compose_eval(SMALL + [f"ckpt_path={bad}", f"eval.out_dir={tmp_path}"]))
