@@ -3,6 +3,7 @@
 # Every key below can be overridden on the command line, hydra style (parity.sizes='[[480,640]]').
 
 defaults:
+  - data: synthetic        # frames for int8 calibration (train split) and the precision errors (val split)
   - _self_
   - override hydra/hydra_logging: disabled
   - override hydra/job_logging: disabled
@@ -28,11 +29,14 @@ parity:                    # ONNX Runtime vs the PyTorch inference path; non-zer
 
 precisions: []             # reduced-precision variants: any of fp16, int8_dynamic, int8_static
 
+data:                      # synthetic rooms rendered at the drone's frame size (other data configs keep theirs)
+  height: 480
+  width: 640
+
 quantization:
-  size: [480, 640]         # frame size for calibration and for the error measurement
-  calibration_frames: 8    # int8_static: synthetic training-split frames (depthnet.data.synthetic)
-  eval_frames: 4           # error vs fp32 measured on synthetic validation-split frames
-  seed: 0
+  size: [480, 640]         # frames are resized to this H, W for calibration and the error measurement
+  calibration_frames: 8    # int8_static: frames of the data config's train split (data=nyu data.root=... for NYU)
+  eval_frames: 4           # error vs fp32 measured on frames of the data config's val split
   int8_ops: [MatMul, Conv] # ops quantised to int8 (null: every op onnxruntime can quantise)
   fp16_head_fp32: false    # keep sigmoid * max_depth (+ correction) in fp32 in the fp16 model
 

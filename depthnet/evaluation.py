@@ -168,7 +168,7 @@ def _protocol(ev: Mapping[str, Any], dataset_name: str, metrics: Mapping[str, An
         "crop": ev["crop"],
         "min_depth": float(ev["min_depth"]),
         "max_depth": float(ev["max_depth"]),
-        "tta": "flip" if ev["flip_tta"] else None,
+        "tta": "flip" if ev["flip_tta"] else "none",
         "resize_to_multiple": bool(ev["resize_to_multiple"]),
         "checkpoint": ckpt,
     }

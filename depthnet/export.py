@@ -632,20 +632,25 @@ def merge_errors(errors: Sequence[Mapping[str, float]]) -> dict[str, float]:
 
 # ----------------------------------------------------------------------------- reduced precision
 def sample_frames(n: int, height: int, width: int, seed: int = 0, split: str = "val", dataset=None) -> list[np.ndarray]:
-    """``n`` BGR uint8 frames for calibration / error measurement.
+    """``n`` BGR uint8 HxW frames for calibration / error measurement.
 
-    From ``dataset`` (a depthnet dataset: ``image`` 3xHxW RGB in [0, 1]) when given, else the
-    procedural rooms of `depthnet.data.synthetic` (nothing to download). Resized to HxW.
+    From ``dataset`` (a depthnet dataset: ``image`` 3xHxW RGB in [0, 1]; items evenly spaced
+    over it) when given, else the procedural rooms of `depthnet.data.synthetic` rendered at
+    HxW (nothing to download). Dataset frames are resized to HxW.
     """
     import cv2
 
     frames = []
     if dataset is not None:
-        for i in range(min(n, len(dataset))):
-            img = dataset[i]["image"]
+        if len(dataset) == 0:
+            raise ValueError("the dataset for calibration/evaluation frames is empty")
+        for i in np.unique(np.linspace(0, len(dataset) - 1, max(1, n)).round().astype(int))[:n]:
+            img = dataset[int(i)]["image"]
             img = img.numpy() if hasattr(img, "numpy") else np.asarray(img)
             rgb = np.clip(np.round(np.transpose(img, (1, 2, 0)) * 255.0), 0, 255).astype(np.uint8)
-            frames.append(cv2.resize(rgb[:, :, ::-1], (width, height), interpolation=cv2.INTER_AREA))
+            if rgb.shape[:2] != (height, width):
+                rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+            frames.append(np.ascontiguousarray(rgb[:, :, ::-1]))
         return frames
     from depthnet.data.synthetic import frame_seed, render_scene
 
@@ -835,11 +840,12 @@ class ExportReport:
     precisions: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
-def run_export(cfg, model: nn.Module | None = None, dataset=None, echo: Callable[[str], None] = print) -> ExportReport:
+def run_export(cfg, model: nn.Module | None = None, echo: Callable[[str], None] = print) -> ExportReport:
     """Everything ``export/onnx_export.py`` does, from a composed ``configs/export.yaml``.
 
     Loads ``cfg.ckpt_path`` (unless `model` is given), exports, checks, runs the parity check
-    and the reduced-precision variants. The model is written to ``<output>.tmp`` and moved to
+    and the reduced-precision variants (calibration frames from the ``data`` config's train
+    split, error frames from its val split; synthetic rooms by default). The model is written to ``<output>.tmp`` and moved to
     ``output`` only when the checks pass; on a parity failure it is kept as
     ``<output stem>.parity_failed.onnx`` and `ParityError` is raised.
     """
@@ -893,11 +899,20 @@ def run_export(cfg, model: nn.Module | None = None, dataset=None, echo: Callable
 
     precisions = [p for p in (cfg.precisions or []) if p != "fp32"]
     if precisions:
+        from depthnet.data import build_dataset
+
         q = cfg.quantization
         size = tuple(int(v) for v in q.size)
-        needs_calib = "int8_static" in precisions
-        calib = sample_frames(q.calibration_frames, *size, seed=q.seed, split="train", dataset=dataset) if needs_calib else []
-        evals = sample_frames(q.eval_frames, *size, seed=q.seed, split="val") if q.eval_frames else []
+        data_cfg = cfg.get("data")
+        data_name = data_cfg.name if data_cfg is not None else "synthetic"
+
+        def frames(n: int, split: str) -> list[np.ndarray]:
+            if n <= 0:
+                return []
+            return sample_frames(n, *size, split=split, dataset=build_dataset(data_cfg, split) if data_cfg is not None else None)
+
+        calib = frames(q.calibration_frames, "train") if "int8_static" in precisions else []
+        evals = frames(q.eval_frames, "val")
         report.precisions = make_reduced_precision(
             output, precisions, calibration_frames=calib, eval_frames=evals,
             int8_ops=list(q.int8_ops) if q.int8_ops else None, provider=cfg.provider,
@@ -905,7 +920,8 @@ def run_export(cfg, model: nn.Module | None = None, dataset=None, echo: Callable
         )
         for name, r in report.precisions.items():
             echo(f"wrote {r['path']}")
-        echo(f"reduced precision vs fp32 on {len(evals)} synthetic {size[0]}x{size[1]} frames:")
+        echo(f"reduced precision vs fp32 on {len(evals)} {data_name} val frames at {size[0]}x{size[1]}"
+             + (f" (int8_static calibrated on {len(calib)} {data_name} train frames)" if calib else "") + ":")
         echo(format_precision_table(report.precisions))
     if cfg.get("report"):
         Path(cfg.report).parent.mkdir(parents=True, exist_ok=True)

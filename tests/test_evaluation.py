@@ -160,7 +160,7 @@ def test_evaluate_end_to_end_on_synthetic_scenes(tmp_path, b0_checkpoint):
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["metrics"] == res["metrics"] and saved["params"] == 6_902_119
     p = saved["protocol"]
-    assert p["num_images"] == 3 and p["crop"] is None and p["tta"] is None and p["dataset"] == "synthetic"
+    assert p["num_images"] == 3 and p["crop"] is None and p["tta"] == "none" and p["dataset"] == "synthetic"
     assert p["checkpoint"] == str(b0_checkpoint) and saved["model"] == "depthnet_b0"
     assert all(0 <= saved["metrics"][k] <= 1 for k in ("d1", "d2", "d3"))
     table = (tmp_path / "table.md").read_text()

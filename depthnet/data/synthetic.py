@@ -13,9 +13,10 @@ with the resolution) and rendered by numpy-vectorised ray casting:
   grows with distance (texture-gradient cue); Lambertian shading from a point light under the
   ceiling (shading cue); the floor recedes to the horizon (perspective cue).
 
-World frame: x and z horizontal, y up, the floor is y = 0; the room spans
-``[0, X] x [0, H] x [0, Z]``. Camera frame: OpenCV (x right, y down, z forward).
-``pitch_deg`` > 0 looks up, < 0 looks down; ``yaw_deg`` turns about the world up axis.
+World frame (right-handed): x and z horizontal, y up, the floor is y = 0; the room spans
+``[0, X] x [0, H] x [0, Z]``. Camera frame: OpenCV (x right, y down, z forward); at yaw 0 the
+camera looks along +z with its right along -x. ``pitch_deg`` > 0 looks up, < 0 looks down;
+``yaw_deg`` turns about the world up axis; ``R_cam_to_world`` in the meta is a proper rotation.
 
 Each frame is a pure function of its seed: ``render_scene(seed, h, w)`` gives the same scene at
 any resolution; `SyntheticScenes` derives one seed per (seed, split, index) so splits never share
