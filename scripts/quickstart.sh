@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# The README's main command (after scripts/install.sh): the whole chain on the built-in
+# synthetic scenes, nothing downloaded. Usage: bash scripts/quickstart.sh [RUN_DIR]
+#   1. train depthnet_b0 (experiment=quickstart, a few minutes on 2 CPU cores)
+#   2. evaluate it: metrics table next to the published rows, figures, distance read-outs
+#   3. fit the c_o/c_s linear correction on predicted vs "measured" (true) target distances
+#   4. export to ONNX (embedded BGR pre-processing + correction), parity-checked with ONNX Runtime
+#   5. run the ground station on a synthetic drone stream with target boxes
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=.venv/bin/python
+RUN=${1:-runs/quickstart}
+H=96; W=128   # the quickstart resolution (configs/experiment/quickstart.yaml)
+mkdir -p "$RUN"
+
+echo "== 1/5 train: python train.py experiment=quickstart =="
+$PY train.py experiment=quickstart hydra.run.dir="$RUN/train"
+CKPT="$RUN/train/checkpoints/best.pt"
+
+echo "== 2/5 evaluate on held-out synthetic rooms =="
+$PY evaluate.py ckpt_path="$CKPT" data=synthetic data.height=$H data.width=$W \
+    eval.targets=synthetic eval.sensitivity=true hydra.run.dir="$RUN/eval"
+
+echo "== 3/5 calibrate the linear correction D_c = c_o + c_s * D =="
+$PY -m depthnet.calibration fit --pairs "$RUN/eval/distance_pairs.csv" --robust --out "$RUN/calibration.yaml"
+
+echo "== 4/5 export to ONNX with parity check =="
+$PY export/onnx_export.py ckpt_path="$CKPT" output="$RUN/model.onnx" embed_preprocessing=true \
+    calibration="$RUN/calibration.yaml" example_size="[$H,$W]" parity.sizes="[[$H,$W],[128,160]]" \
+    report="$RUN/export_report.json"
+
+echo "== 5/5 ground station on a synthetic stream with target boxes =="
+$PY export/ground_station.py --model "$RUN/model.onnx" --source synthetic --synthetic-size ${H}x${W} \
+    --max-frames 30 --out "$RUN/ground_station.jsonl" --summary "$RUN/ground_station_summary.json" \
+    --video "$RUN/ground_station.mp4"
+
+cat <<MSG
+
+== outputs ==
+checkpoints        $RUN/train/checkpoints/{best,last}.pt   (TensorBoard: tensorboard --logdir $RUN/train/tb)
+training metrics   $RUN/train/metrics.json
+evaluation         $RUN/eval/results.json, $RUN/eval/table.md (.csv, .tex), $RUN/eval/per_image.csv
+figures            $RUN/eval/figures/qualitative.png, $RUN/eval/figures/error_vs_distance.png
+sensitivity        $RUN/eval/sensitivity.md;  read-outs: $RUN/eval/static_targets.md
+calibration        $RUN/calibration.yaml
+ONNX model         $RUN/model.onnx  (report: $RUN/export_report.json)
+ground station     $RUN/ground_station.jsonl, $RUN/ground_station_summary.json, $RUN/ground_station.mp4
+MSG
