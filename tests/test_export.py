@@ -28,7 +28,6 @@ from depthnet.export import (
     _round_to_multiple,
     config_sha256,
     format_precision_table,
-    make_reduced_precision,
     make_session,
     read_metadata,
     run_export,
@@ -183,23 +182,32 @@ def test_dynamo_exporter_parity(b0, tmp_path):
     assert ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).get_inputs()[0].shape == ["batch", 3, "height", "width"]
 
 
-def test_reduced_precision_error_report(fp32_export):
-    out, _, _ = fp32_export
-    frames = sample_frames(1, 64, 96, seed=3)
-    results = make_reduced_precision(
-        out, ["fp16", "int8_dynamic", "int8_static"], calibration_frames=frames, eval_frames=sample_frames(1, 64, 96, seed=4)
+def test_reduced_precision_error_report(b0, tmp_path):
+    """fp16 / int8 variants through the real config: calibration and error frames from the
+    data config (synthetic by default), errors printed and returned, metadata updated."""
+    _, ckpt = b0
+    out = tmp_path / "rp.onnx"
+    cfg = export_cfg(
+        f"ckpt_path={ckpt}", f"output={out}", "parity.enabled=false", "check=false",
+        "precisions=[fp16,int8_dynamic,int8_static]", "quantization.size=[64,96]", "data.height=64", "data.width=96",
+        "quantization.calibration_frames=1", "quantization.eval_frames=1",
     )
+    lines: list[str] = []
+    results = run_export(cfg, echo=lines.append).precisions
     assert set(results) == {"fp16", "int8_dynamic", "int8_static"}
+    frame = sample_frames(1, 64, 96, seed=3)[0]
     for name, r in results.items():
         assert "error" not in r, r.get("error")
         for key in ("abs_rel", "delta_1.25", "max_abs", "mean_abs"):
             assert math.isfinite(r[key]), (name, key)
         assert 0.0 <= r["delta_1.25"] <= 1.0 and r["nonfinite"] == 0
+        assert Path(r["path"]) == out.with_name(f"rp.{name}.onnx")
         assert read_metadata(r["path"]).precision == name
         # the variants run through the same metadata-driven path as the fp32 model
-        assert OnnxDepthModel(r["path"]).predict(frames[0]).shape == (64, 96)
+        assert OnnxDepthModel(r["path"]).predict(frame).shape == (64, 96)
     table = format_precision_table(results)
     assert "int8_static" in table and "abs rel vs fp32" in table
+    assert any("synthetic val frames" in line for line in lines) and table in lines
 
 
 def test_unavailable_provider_is_a_clear_error(fp32_export):
