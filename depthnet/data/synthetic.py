@@ -489,9 +489,11 @@ def render(scene: dict[str, Any], height: int, width: int, *, max_depth: float =
         dist = np.sqrt(d2)
         # cos / soft inverse-square falloff, 1 at 1.5 m head-on; ambient term on top
         gain = scene["light_power"] * (1.0 + 2.25 / 9.0) * (1.0 - scene["ambient"])
-        nl = np.take((nl_tab * gain).astype(f32), surf)
+        surf_i = surf.astype(np.intp)  # one index conversion for every table lookup below
+        # brightness in levels of 1/200 of the albedo (the RGB table below has 256 levels)
+        nl = np.take((nl_tab * gain * 200.0).astype(f32), surf_i)
         shade = nl / (dist * (f32(1.0) + d2 * f32(1.0 / 9.0)))
-        shade += f32(scene["ambient"])
+        shade += f32(scene["ambient"] * 200.0)
 
         # --- texture: world coordinates spanning the hit face, 1 cm texels, periodic tiles
         axis = (surf >> 1) & 3
@@ -502,17 +504,18 @@ def render(scene: dict[str, Any], height: int, width: int, *, max_depth: float =
         v = np.where(a1, pz, f32(o[1]) + t * dy)
         iu = (u * f32(1.0 / _TEXEL)).astype(np.int32) & (_TEX - 1)
         iv = (v * f32(1.0 / _TEXEL)).astype(np.int32) & (_TEX - 1)
-        idx = np.take(pat_tab.astype(np.int32), surf) + ((iu << 8) | iv)
+        idx = np.take(pat_tab.astype(np.intp), surf_i)
+        idx += (iu << 8) | iv
         bank, _ = texture_bank()
         val = np.take(bank.reshape(-1), idx)
         # brightness level 0..255 (1 level = 1/200 of the albedo) -> RGB via a per-surface table
         val *= shade
-        val *= f32(200.0)
         np.minimum(val, f32(255.0), out=val)
-        level = val.astype(np.int32)
+        level = val.astype(np.intp)
         lut = np.clip(np.rint(col_tab[:, None, :] * (np.arange(256)[None, :, None] / 200.0 * 255.0)), 0, 255)
         lut = np.concatenate([lut, np.zeros(lut.shape[:2] + (1,))], axis=2).astype(np.uint8)
-        packed = np.take(lut.reshape(-1, 4).view(np.uint32).reshape(-1), (surf.astype(np.int32) << 8) | level)
+        level |= surf_i << 8
+        packed = np.take(lut.reshape(-1, 4).view(np.uint32).reshape(-1), level)
         rgb = cv2.cvtColor(packed.view(np.uint8).reshape(h, w, 4), cv2.COLOR_RGBA2RGB)
 
     depth = np.minimum(t, f32(max_depth))
