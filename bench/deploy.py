@@ -15,8 +15,9 @@ matmul). Targets are reported, not asserted:
 
 Without --ckpt the networks are randomly initialised: latency is unaffected, but the
 reduced-precision errors of a random network (a nearly constant depth map) say little; the
-table prints the spread of the fp32 depth so this can be judged. Timings are only compared
-within one run (these machines are shared and noisy).
+table prints the spread of the fp32 depth so this can be judged. All paths are built first and
+then timed round-robin (one run of each per round) so that they share the background load of
+these shared machines; compare timings only within one run.
 """
 
 from __future__ import annotations
@@ -94,15 +95,21 @@ def count_flops(fn) -> int:
     return int(counter.get_total_flops())
 
 
-def time_it(fn, runs: int, warmup: int) -> dict[str, float]:
+def time_interleaved(paths: dict, runs: int, warmup: int) -> dict[str, list[float]]:
+    """Latency (ms) of every path, timed round-robin: each round runs every path once, the
+    starting path rotating, so all paths see the same background load over time (these
+    machines are shared; timing the paths one after the other would compare load, not code)."""
+    names = list(paths)
     for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(1000.0 * (time.perf_counter() - t0))
-    return {"median_ms": statistics.median(times), "min_ms": min(times), "max_ms": max(times), "runs": runs}
+        for name in names:
+            paths[name]()
+    times: dict[str, list[float]] = {name: [] for name in names}
+    for r in range(runs):
+        for name in names[r % len(names):] + names[: r % len(names)]:
+            t0 = time.perf_counter()
+            paths[name]()
+            times[name].append(1000.0 * (time.perf_counter() - t0))
+    return times
 
 
 def glpn_b4():
@@ -183,17 +190,23 @@ def main(argv=None) -> int:
         eager["transformers GLPN-B4"] = glpn
         results["notes"].append(note)
         log(note)
+    runners: dict = {}  # label -> zero-argument callable, timed together below
     flops = {}
     for name, net in eager.items():
         # each network gets its own normalisation (glpdepth: [0, 1] RGB); GLPN: the ImageNet-normalised x
         xin = model_input(frame_to_tensor(frame), net) if hasattr(net, "config") and hasattr(net.config, "input_mean") else x
         with torch.inference_mode():
             flops[name] = count_flops(lambda: net(xin))
-            stats = time_it(lambda: net(xin), args.runs, args.warmup)
-        stats.update(kind="PyTorch eager fp32", params=count_parameters(net), flops=flops[name], floor_ms=1000 * flops[name] / peak)
-        results["paths"][f"{name} eager"] = stats
-        log(f"{name} eager: {stats['median_ms']:.0f} ms ({flops[name] / 1e9:.1f} GFLOP)")
-    del eager
+
+        def run_eager(net=net, xin=xin):
+            with torch.inference_mode():
+                net(xin)
+
+        label = f"{name} eager"
+        runners[label] = run_eager
+        results["paths"][label] = {"kind": "PyTorch eager fp32", "params": count_parameters(net), "flops": flops[name],
+                                   "floor_ms": 1000 * flops[name] / peak}
+        log(f"{name}: {flops[name] / 1e9:.1f} GFLOP, {count_parameters(net) / 1e6:.1f} M parameters")
 
     # ------------------------------------------------------------------ ONNX Runtime
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="deploy_bench_"))
@@ -210,26 +223,26 @@ def main(argv=None) -> int:
     results["fp32_depth"] = {"min": float(spread.min()), "max": float(spread.max()), "mean": float(spread.mean()), "std": float(spread.std())}
     log(f"fp32 depth on the eval frames: {spread.min():.3f}..{spread.max():.3f} m, std {spread.std():.3f} m")
 
-    def time_onnx(path, label, optimization=args.optimization, n_threads=threads, errors=True):
+    def add_onnx(path, label, optimization=args.optimization, n_threads=threads, errors=True):
         m = OnnxDepthModel(path, threads=n_threads, optimization=optimization)
         xin, _ = m.prepare(frame)
-        stats = time_it(lambda: m.run(xin), args.runs, args.warmup)
-        stats.update(kind=f"ORT {m.meta.precision} ({optimization}, {n_threads} threads)", floor_ms=1000 * flops[args.model] / peak)
+        stats = {"kind": f"ORT {m.meta.precision} ({optimization}, {n_threads} threads)", "floor_ms": 1000 * flops[args.model] / peak}
         if errors and m.meta.precision != "fp32":
             stats.update(merge_errors([depth_error(r, m.predict(f)) for r, f in zip(ref_depths, eval_frames)]))
+            log(f"{label}: abs rel vs fp32 {100 * stats['abs_rel']:.4f}%, max abs {stats['max_abs']:.4f} m")
         results["paths"][label] = stats
-        extra = f", abs rel vs fp32 {100 * stats['abs_rel']:.3f}%" if "abs_rel" in stats else ""
-        log(f"{label}: {stats['median_ms']:.0f} ms{extra}")
+        runners[label] = lambda m=m, xin=xin: m.run(xin)
         return stats
 
-    time_onnx(fp32_path, f"{args.model} ORT fp32")
+    add_onnx(fp32_path, f"{args.model} ORT fp32")
     if args.sweep:
         for level in ("basic", "extended", "all"):
             for n in sorted({1, threads}):
-                time_onnx(fp32_path, f"{args.model} ORT fp32 [{level}, {n} thr]", optimization=level, n_threads=n, errors=False)
+                add_onnx(fp32_path, f"{args.model} ORT fp32 [{level}, {n} thr]", optimization=level, n_threads=n, errors=False)
     ops = [o for o in args.int8_ops.split(",") if o] or None
     for precision in [p for p in args.precisions.split(",") if p]:
         dst = precision_variant_path(fp32_path, precision)
+        label = f"{args.model} ORT {precision}"
         t0 = time.perf_counter()
         try:
             if precision == "fp16":
@@ -245,10 +258,20 @@ def main(argv=None) -> int:
             else:
                 raise ValueError(f"unknown precision {precision}")
             convert_s = time.perf_counter() - t0
-            time_onnx(dst, f"{args.model} ORT {precision}")["convert_s"] = convert_s
+            add_onnx(dst, label)["convert_s"] = convert_s
         except Exception as e:  # e.g. an fp16 kernel missing on this provider: report and go on
-            results["paths"][f"{args.model} ORT {precision}"] = {"kind": f"ORT {precision}", "error": f"{type(e).__name__}: {e}"}
+            results["paths"][label] = {"kind": f"ORT {precision}", "error": f"{type(e).__name__}: {e}"}
             log(f"{precision}: failed: {type(e).__name__}: {e}")
+
+    # ------------------------------------------------------------------ timing, all paths together
+    load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    log(f"timing {len(runners)} paths round-robin: {args.warmup} warm-up + {args.runs} timed rounds (load average {load0:.1f})")
+    times = time_interleaved(runners, args.runs, args.warmup)
+    load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    results["load_average"] = [load0, load1]
+    for label, ts in times.items():
+        results["paths"][label].update(median_ms=statistics.median(ts), min_ms=min(ts), max_ms=max(ts), times_ms=ts)
+        log(f"{label}: median {statistics.median(ts):.0f} ms (min {min(ts):.0f}, max {max(ts):.0f})")
 
     # ------------------------------------------------------------------ table and targets
     ref_key = "transformers GLPN-B4 eager" if "transformers GLPN-B4 eager" in results["paths"] else f"{args.reference_model} eager"
@@ -289,7 +312,8 @@ def main(argv=None) -> int:
     results["targets"] = targets
     floor = 1000 * flops[args.model] / peak
     header = [
-        f"Machine: {machine}. Input {h}x{w}, batch 1, median of {args.runs} runs after {args.warmup} warm-up.",
+        f"Machine: {machine}. Input {h}x{w}, batch 1, median of {args.runs} round-robin rounds after {args.warmup} warm-up "
+        f"(load average {load0:.1f} at the start, {load1:.1f} at the end: the 2 cores are shared).",
         f"Peak fp32 matmul {peak / 1e9:.0f} GFLOP/s; {args.model} {flops[args.model] / 1e9:.1f} GFLOP -> FLOP-bound floor {floor:.0f} ms.",
         f"fp32 depth on the {len(eval_frames)} synthetic eval frames: {results['fp32_depth']['min']:.2f}..{results['fp32_depth']['max']:.2f} m "
         f"(std {results['fp32_depth']['std']:.3f} m){'' if args.ckpt else '; random-init weights'}.",
