@@ -160,6 +160,10 @@ def test_nyu_mat_lazy_reads_and_dataloader_workers(labeled):
     assert len(train) + len(val) == 4 and len(val) >= 1
     filled = build_dataset(data_cfg("nyu_mat", f"data.root={d}", "data.depth=filled"), "test")
     np.testing.assert_array_equal(filled[0]["depth"][0].numpy(), info["depth"][2])
+    absolute = data_cfg("nyu_mat", f"data.labeled={d / 'nyu_depth_v2_labeled.mat'}", f"data.splits={d / 'splits.mat'}")
+    assert len(build_dataset(absolute, "test")) == 2  # no root needed
+    with pytest.raises(ValueError, match="data.root must be set"):
+        build_dataset(data_cfg("nyu_mat"), "test")
 
 
 def test_folder_scan_list_npy_resize_and_range(tmp_path):

@@ -1,7 +1,7 @@
 # NYU Depth V2 labeled set read straight from nyu_depth_v2_labeled.mat (h5py, lazily) with the
 # official splits.mat: 795 train / 654 test frames. No extraction step needed.
 name: nyu_mat
-root: ???                        # folder holding the two files (or give absolute paths below)
+root: ???                        # folder holding the two files (not needed when both paths below are absolute)
 labeled: nyu_depth_v2_labeled.mat
 splits: splits.mat
 depth: raw                       # raw = rawDepths (holes = 0, the standard test ground truth) | filled = depths

@@ -52,7 +52,7 @@ _BUILDERS: dict[str, Callable[..., Dataset]] = {
 }
 
 #: config keys that must be set (not null / ???) for each dataset
-_REQUIRED = {"nyu": ("root",), "nyu_densedepth": ("root",), "nyu_mat": ("root",), "folder": ("root",)}
+_REQUIRED = {"nyu": ("root",), "nyu_densedepth": ("root",), "folder": ("root",)}  # nyu_mat: see build_nyu_mat
 
 
 def list_datasets() -> list[str]:

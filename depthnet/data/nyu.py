@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import os
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -280,9 +279,16 @@ class NYUMat(Dataset):
 
 
 def build_nyu_mat(cfg: dict[str, Any], split: str, augment: Callable | None = None) -> NYUMat:
-    root = os.path.expanduser(str(cfg.get("root") or "."))
-    return NYUMat(_resolve(root, cfg.get("labeled", "nyu_depth_v2_labeled.mat")),
-                  _resolve(root, cfg.get("splits", "splits.mat")), split=split,
+    root = cfg.get("root")
+    paths = []
+    for key, default in (("labeled", "nyu_depth_v2_labeled.mat"), ("splits", "splits.mat")):
+        p = os.path.expanduser(str(cfg.get(key) or default))
+        if not os.path.isabs(p):
+            if root in (None, "???", ""):
+                raise ValueError(f"data.root must be set for dataset 'nyu_mat' (or give an absolute data.{key})")
+            p = os.path.join(os.path.expanduser(str(root)), p)
+        paths.append(p)
+    return NYUMat(paths[0], paths[1], split=split,
                   depth=cfg.get("depth", "raw"), val_cfg=cfg.get("val"),
                   focal=float(cfg.get("focal", NYU_FOCAL)), augment=augment)
 
