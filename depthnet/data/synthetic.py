@@ -26,6 +26,7 @@ a frame.
 from __future__ import annotations
 
 import math
+import threading
 from functools import lru_cache
 from typing import Any, Sequence
 
@@ -331,16 +332,39 @@ def camera_rotation(pitch_deg: float, yaw_deg: float, roll_deg: float = 0.0) -> 
 
 
 # ----------------------------------------------------------------------------- rendering
-def _component(xn: np.ndarray, yn: np.ndarray, a: float, b: float, c: float) -> np.ndarray:
-    """a*xn[None, :] + b*yn[:, None] + c with the smallest broadcast shape."""
-    out = np.float32(c)
-    if abs(b) > 1e-12:
-        out = out + (np.float32(b) * yn)[:, None]
-    if abs(a) > 1e-12:
-        out = out + (np.float32(a) * xn)[None, :]
-    if np.ndim(out) == 0:
-        out = np.full((1, 1), out, np.float32)
-    return out
+def _component(xn: np.ndarray, yn: np.ndarray, a: float, b: float, c: float, out: np.ndarray | None = None) -> np.ndarray:
+    """a*xn[None, :] + b*yn[:, None] + c with the smallest broadcast shape (written into `out`
+    when the result is a full HxW array and `out` is given)."""
+    has_a, has_b = abs(a) > 1e-12, abs(b) > 1e-12
+    if has_a and has_b:
+        col = (np.float32(b) * yn + np.float32(c))[:, None]
+        row = (np.float32(a) * xn)[None, :]
+        return np.add(col, row, out=out) if out is not None else col + row
+    if has_b:
+        return (np.float32(b) * yn + np.float32(c))[:, None]
+    if has_a:
+        return (np.float32(a) * xn + np.float32(c))[None, :]
+    return np.full((1, 1), c, np.float32)
+
+
+class _Workspace(threading.local):
+    """Per-thread HxW scratch arrays reused across frames: allocating ~30 fresh megabyte-sized
+    temporaries per frame costs as much as the arithmetic (page faults on first touch)."""
+
+    def __init__(self):
+        self.shape: tuple[int, int] | None = None
+        self.bufs: dict[str, np.ndarray] = {}
+
+    def __call__(self, name: str, dtype, shape: tuple[int, int]) -> np.ndarray:
+        if shape != self.shape:
+            self.bufs, self.shape = {}, shape
+        buf = self.bufs.get(name)
+        if buf is None or buf.dtype != dtype:
+            buf = self.bufs[name] = np.empty(shape, dtype)
+        return buf
+
+
+_workspace = _Workspace()
 
 
 def _window(points: np.ndarray, origin, R, K, h: int, w: int) -> tuple[int, int, int, int] | None:
@@ -426,28 +450,42 @@ def render(scene: dict[str, Any], height: int, width: int, *, max_depth: float =
     full = (h, w)
     n_obj = 1 + len(scene["boxes"])
 
+    ws = lambda name, dtype=np.float32: _workspace(name, dtype, full)  # noqa: E731
+
     xn = ((np.arange(w, dtype=np.float64) - K[0, 2]) / K[0, 0]).astype(f32)
     yn = ((np.arange(h, dtype=np.float64) - K[1, 2]) / K[1, 1]).astype(f32)
     # World ray directions d = R @ (xn, yn, 1): camera z component 1, so the ray parameter t at
     # a hit is the z-depth. Components are kept at their smallest broadcast shape.
-    dx = _component(xn, yn, R[0, 0], R[0, 1], R[0, 2])
-    dy = _component(xn, yn, R[1, 0], R[1, 1], R[1, 2])  # (h, 1) when there is no roll
-    dz = _component(xn, yn, R[2, 0], R[2, 1], R[2, 2])
+    dx = _component(xn, yn, R[0, 0], R[0, 1], R[0, 2], out=ws("dx"))
+    dy = _component(xn, yn, R[1, 0], R[1, 1], R[1, 2], out=ws("dy"))  # (h, 1) when there is no roll
+    dz = _component(xn, yn, R[2, 0], R[2, 1], R[2, 2], out=ws("dz"))
     dirs = (dx, dy, dz)
 
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # --- room: exit distance through the inside of [0,rx]x[0,ry]x[0,rz], per axis
+        # --- room: exit distance through the inside of [0,rx]x[0,ry]x[0,rz], per axis:
+        # (d > 0 ? hi - o : o) / |d|, face code 2k + (d > 0)
         t_ax, face_ax = [], []
         for k, (d, hi) in enumerate(zip(dirs, (rx, ry, rz))):
-            pos = d > 0
-            t_ax.append(np.where(pos, f32(hi - o[k]), f32(o[k])) / np.abs(d))
-            face_ax.append(pos.view(np.int8) + np.int8(2 * k))
-        m = t_ax[0] <= t_ax[2]
-        t = np.where(m, t_ax[0], t_ax[2])
-        surf = np.where(m, face_ax[0], face_ax[2]).astype(np.int16)
-        if t.shape != full:  # degenerate view (e.g. straight down): materialise the full arrays
-            t, surf = np.broadcast_to(t, full).copy(), np.broadcast_to(surf, full).copy()
-        m = np.broadcast_to(t_ax[1], full) < t
+            if d.shape == full:
+                pos = np.greater(d, 0, out=ws(f"pos{k}", np.bool_))
+                tk = ws(f"t{k}")
+                tk.fill(f32(o[k]))
+                np.copyto(tk, f32(hi - o[k]), where=pos)
+                tk /= np.abs(d, out=ws("tmp"))
+                fk = np.add(pos.view(np.int8), np.int8(2 * k), out=ws(f"f{k}", np.int8))
+            else:
+                pos = d > 0
+                tk = np.where(pos, f32(hi - o[k]), f32(o[k])) / np.abs(d)
+                fk = pos.view(np.int8) + np.int8(2 * k)
+            t_ax.append(tk)
+            face_ax.append(fk)
+        t = np.broadcast_to(np.minimum(t_ax[0], t_ax[2]), full).copy() if t_ax[0].shape != full and t_ax[2].shape != full \
+            else np.minimum(t_ax[0], t_ax[2], out=ws("t"))
+        m = np.broadcast_to(t_ax[0] <= t_ax[2], full)
+        surf = ws("surf", np.int16)
+        np.copyto(surf, np.broadcast_to(face_ax[2], full))
+        np.copyto(surf, np.broadcast_to(face_ax[0], full), where=m)
+        m = np.less(np.broadcast_to(t_ax[1], full), t, out=ws("m", np.bool_))
         np.copyto(t, np.broadcast_to(t_ax[1], full), where=m)
         np.copyto(surf, np.broadcast_to(face_ax[1], full), where=m)
 
@@ -467,59 +505,88 @@ def render(scene: dict[str, Any], height: int, width: int, *, max_depth: float =
                 sl = (slice(r0, r1), slice(c0, c1))
                 t_w, s_w = t[sl], surf[sl]
                 dk = dirs[k][tuple(x if n > 1 else slice(None) for x, n in zip(sl, dirs[k].shape))]
-                tf = f32(plane - o[k]) / dk
-                hit = (tf > 0) & (tf < t_w)
+                # scratch views of workspace arrays (window sized) instead of fresh temporaries
+                tf = np.divide(f32(plane - o[k]), dk, out=ws("box_t")[sl] if dk.shape == t_w.shape else None)
+                hit = np.greater(tf, 0, out=ws("box_hit", np.bool_)[sl]) if tf.shape == t_w.shape else tf > 0
+                hit = np.logical_and(hit, tf < t_w, out=ws("box_hit2", np.bool_)[sl])
+                inside = ws("box_in", np.bool_)[sl]
+                pa = ws("box_p")[sl]
                 for a_ in range(3):
                     if a_ == k:
                         continue
                     da = dirs[a_][tuple(x if n > 1 else slice(None) for x, n in zip(sl, dirs[a_].shape))]
-                    pa = tf * da + f32(o[a_])
-                    hit &= (pa >= f32(bmin[a_])) & (pa <= f32(bmax[a_]))
+                    np.multiply(tf, da, out=pa)
+                    pa += f32(o[a_])
+                    hit &= np.greater_equal(pa, f32(bmin[a_]), out=inside)
+                    hit &= np.less_equal(pa, f32(bmax[a_]), out=inside)
                 np.copyto(t_w, np.broadcast_to(tf, t_w.shape), where=hit)
                 np.copyto(s_w, np.int16(_SLOTS * (1 + i) + code), where=hit)
             windows.append(union)
 
-        # --- shading: Lambert numerator per surface plane, |L - P|^2 from separable terms
+        # --- shading: Lambert numerator per surface plane, |L - P|^2 from separable terms:
+        # |L - P|^2 = t (t |d|^2 - 2 d.(L - o)) + |L - o|^2
         nl_tab, pat_tab, col_tab = _surface_tables(scene, n_obj)
         lo_vec = L - o
-        g = _component(xn, yn, *(R.T @ lo_vec))           # d . (L - o)
-        q = _component(xn * xn, yn * yn, 1.0, 1.0, 1.0)  # |d|^2 (separable)
-        d2 = t * (t * q - f32(2.0) * g) + f32(lo_vec @ lo_vec)
+        g2 = _component(xn, yn, *(-2.0 * (R.T @ lo_vec)), out=ws("g2"))  # -2 d.(L - o)
+        q = _component(xn * xn, yn * yn, 1.0, 1.0, 1.0, out=ws("q"))    # |d|^2
+        d2 = np.multiply(t, q, out=ws("d2"))
+        d2 += g2
+        d2 *= t
+        d2 += f32(lo_vec @ lo_vec)
         np.maximum(d2, f32(1e-6), out=d2)
-        dist = np.sqrt(d2)
-        # cos / soft inverse-square falloff, 1 at 1.5 m head-on; ambient term on top
-        gain = scene["light_power"] * (1.0 + 2.25 / 9.0) * (1.0 - scene["ambient"])
-        surf_i = surf.astype(np.intp)  # one index conversion for every table lookup below
-        # brightness in levels of 1/200 of the albedo (the RGB table below has 256 levels)
-        nl = np.take((nl_tab * gain * 200.0).astype(f32), surf_i)
-        shade = nl / (dist * (f32(1.0) + d2 * f32(1.0 / 9.0)))
+        # cos / soft inverse-square falloff, 1 at 1.5 m head-on; ambient term on top; in levels
+        # of 1/200 of the albedo (the RGB table below has 256 levels)
+        gain = scene["light_power"] * (1.0 + 2.25 / 9.0) * (1.0 - scene["ambient"]) * 200.0
+        surf_i = ws("surf_i", np.intp)  # one index conversion for every table lookup below
+        np.copyto(surf_i, surf)
+        shade = np.take((nl_tab * gain).astype(f32), surf_i, out=ws("shade"))
+        den = np.multiply(d2, f32(1.0 / 9.0), out=ws("tmp"))
+        den += f32(1.0)
+        den *= np.sqrt(d2, out=d2)
+        shade /= den
         shade += f32(scene["ambient"] * 200.0)
 
         # --- texture: world coordinates spanning the hit face, 1 cm texels, periodic tiles
-        axis = (surf >> 1) & 3
-        a0, a1 = axis == 0, axis == 1
-        px = f32(o[0]) + t * dx
-        pz = f32(o[2]) + t * dz
-        u = np.where(a0, pz, px)
-        v = np.where(a1, pz, f32(o[1]) + t * dy)
-        iu = (u * f32(1.0 / _TEXEL)).astype(np.int32) & (_TEX - 1)
-        iv = (v * f32(1.0 / _TEXEL)).astype(np.int32) & (_TEX - 1)
-        idx = np.take(pat_tab.astype(np.intp), surf_i)
-        idx += (iu << 8) | iv
+        axis = np.right_shift(surf, 1, out=ws("axis", np.int16))
+        axis &= 3
+        a0 = np.equal(axis, 0, out=ws("a0", np.bool_))
+        a1 = np.equal(axis, 1, out=ws("a1", np.bool_))
+        u = np.multiply(t, dx, out=ws("u"))
+        u += f32(o[0])                                   # px ...
+        pz = np.multiply(t, dz, out=ws("pz"))
+        pz += f32(o[2])
+        np.copyto(u, pz, where=a0)                       # ... or pz on x-facing walls
+        v = np.multiply(t, dy, out=ws("v"))
+        v += f32(o[1])                                   # py ...
+        np.copyto(v, pz, where=a1)                       # ... or pz on floor / ceiling / tops
+        u *= f32(1.0 / _TEXEL)
+        v *= f32(1.0 / _TEXEL)
+        iu = ws("iu", np.int32)
+        iv = ws("iv", np.int32)
+        np.copyto(iu, u, casting="unsafe")
+        np.copyto(iv, v, casting="unsafe")
+        iu &= _TEX - 1
+        iv &= _TEX - 1
+        iu <<= 8
+        iu |= iv
+        idx = np.take(pat_tab.astype(np.intp), surf_i, out=ws("idx", np.intp))
+        idx += iu
         bank, _ = texture_bank()
-        val = np.take(bank.reshape(-1), idx)
-        # brightness level 0..255 (1 level = 1/200 of the albedo) -> RGB via a per-surface table
+        val = np.take(bank.reshape(-1), idx, out=ws("val"))
+        # brightness level 0..255 -> RGB via a per-surface table
         val *= shade
         np.minimum(val, f32(255.0), out=val)
-        level = val.astype(np.intp)
+        level = ws("level", np.intp)
+        np.copyto(level, val, casting="unsafe")
+        surf_i <<= 8
+        level |= surf_i
         lut = np.clip(np.rint(col_tab[:, None, :] * (np.arange(256)[None, :, None] / 200.0 * 255.0)), 0, 255)
         lut = np.concatenate([lut, np.zeros(lut.shape[:2] + (1,))], axis=2).astype(np.uint8)
-        level |= surf_i << 8
-        packed = np.take(lut.reshape(-1, 4).view(np.uint32).reshape(-1), level)
+        packed = np.take(lut.reshape(-1, 4).view(np.uint32).reshape(-1), level, out=ws("packed", np.uint32))
         rgb = cv2.cvtColor(packed.view(np.uint8).reshape(h, w, 4), cv2.COLOR_RGBA2RGB)
 
-    depth = np.minimum(t, f32(max_depth))
-    obj = surf >> 3
+    depth = np.minimum(t, f32(max_depth))  # a fresh array: the workspace is reused next frame
+    obj = np.right_shift(surf, 3, out=ws("axis", np.int16))
     meta = _meta(scene, K, R, o, depth, obj, windows, h, w, max_depth)
     if with_instance:
         meta["instance"] = obj.astype(np.int16) - 1  # box index, -1 for the room
