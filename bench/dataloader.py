@@ -16,7 +16,8 @@ Measures samples/s of
    ``depthnet.models.build_model`` is available (skipped with ``--no-model``).
 
 The per-core figure is samples/s divided by the processes doing the work (the main process for
-num_workers=0, else the workers). Loader measurements run with one torch thread per process, as
+num_workers=0, else the workers); for the synthetic renderer it is frames per CPU-second of the
+process (process time), which a busy shared machine distorts less than wall time. Loader measurements run with one torch thread per process, as
 DataLoader workers do: on a busy 2-core machine torch's intra-op threads in the main process
 otherwise fight over the cores and slow the same work down ~10x.
 """
@@ -92,10 +93,11 @@ def bench_synthetic(frames: int) -> list[tuple]:
 
     texture_bank()
     render_scene(0, 480, 640)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(frames):
         render_scene(frame_seed(0, "train", i), 480, 640)
     render_rate = frames / (time.perf_counter() - t0)
+    render_cpu_rate = frames / (time.process_time() - c0)  # per CPU-second: robust to a busy machine
     cfg = OmegaConf.merge(OmegaConf.load(REPO / "configs" / "data" / "synthetic.yaml"),
                           {"height": 480, "width": 640, "num_train": frames,
                            "augment": {"crop_height": 448, "crop_width": 576, "rotate_deg": 2.5, "cutdepth_p": 0.25}})
@@ -104,7 +106,7 @@ def bench_synthetic(frames: int) -> list[tuple]:
     for i in range(frames):
         ds[i]
     ds_rate = frames / (time.perf_counter() - t0)
-    return [("synthetic: render_scene 480x640 (uint8 RGB + depth + meta)", 0, render_rate, render_rate),
+    return [("synthetic: render_scene 480x640 (uint8 RGB + depth + meta)", 0, render_rate, render_cpu_rate),
             ("synthetic: train set 480x640 -> tensors + full augmentation", 0, ds_rate, ds_rate)]
 
 
