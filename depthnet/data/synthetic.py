@@ -450,7 +450,8 @@ def render(scene: dict[str, Any], height: int, width: int, *, max_depth: float =
     full = (h, w)
     n_obj = 1 + len(scene["boxes"])
 
-    ws = lambda name, dtype=np.float32: _workspace(name, dtype, full)  # noqa: E731
+    def ws(name: str, dtype=np.float32) -> np.ndarray:
+        return _workspace(name, dtype, full)
 
     xn = ((np.arange(w, dtype=np.float64) - K[0, 2]) / K[0, 0]).astype(f32)
     yn = ((np.arange(h, dtype=np.float64) - K[1, 2]) / K[1, 1]).astype(f32)
@@ -479,8 +480,10 @@ def render(scene: dict[str, Any], height: int, width: int, *, max_depth: float =
                 fk = pos.view(np.int8) + np.int8(2 * k)
             t_ax.append(tk)
             face_ax.append(fk)
-        t = np.broadcast_to(np.minimum(t_ax[0], t_ax[2]), full).copy() if t_ax[0].shape != full and t_ax[2].shape != full \
-            else np.minimum(t_ax[0], t_ax[2], out=ws("t"))
+        if t_ax[0].shape == full or t_ax[2].shape == full:
+            t = np.minimum(t_ax[0], t_ax[2], out=ws("t"))
+        else:  # degenerate view (e.g. straight down): materialise the full array
+            t = np.broadcast_to(np.minimum(t_ax[0], t_ax[2]), full).copy()
         m = np.broadcast_to(t_ax[0] <= t_ax[2], full)
         surf = ws("surf", np.int16)
         np.copyto(surf, np.broadcast_to(face_ax[2], full))
