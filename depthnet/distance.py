@@ -22,6 +22,8 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from depthnet.arrays import as_hw
+
 from depthnet.scale import absolute_relative_error, coefficient_of_variation
 
 PAPER_FOCAL_PX = 700.819  # papers/000, l_f
@@ -36,14 +38,7 @@ _DIRECTIONS = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, 
 
 
 def _depth_2d(depth) -> np.ndarray:
-    if hasattr(depth, "detach"):
-        depth = depth.detach().cpu().numpy()
-    d = np.asarray(depth, dtype=np.float64)
-    while d.ndim > 2 and d.shape[0] == 1:
-        d = d[0]
-    if d.ndim != 2:
-        raise ValueError(f"depth must be HxW, got shape {np.shape(depth)}")
-    return d
+    return as_hw(depth, "depth")
 
 
 def _valid(values: np.ndarray) -> np.ndarray:

@@ -29,6 +29,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from depthnet.arrays import as_hw
+
 METRIC_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "silog", "d1", "d2", "d3")
 #: Metrics where higher is better (all others: lower is better).
 HIGHER_IS_BETTER = frozenset({"d1", "d2", "d3"})
@@ -69,16 +71,6 @@ def crop_mask(crop: str | None, height: int, width: int) -> np.ndarray:
     return mask
 
 
-def _to_numpy_2d(x, what: str) -> np.ndarray:
-    if hasattr(x, "detach"):
-        x = x.detach().float().cpu().numpy()
-    x = np.asarray(x, dtype=np.float64)
-    x = np.squeeze(x)
-    if x.ndim != 2:
-        raise ValueError(f"{what}: expected one HxW depth map, got shape {x.shape}")
-    return x
-
-
 def valid_mask(gt: np.ndarray, *, min_depth: float, max_depth: float, crop: str | None) -> np.ndarray:
     """``min_depth < gt < max_depth`` (finite) inside the crop."""
     with np.errstate(invalid="ignore"):
@@ -100,8 +92,8 @@ def compute_depth_metrics(
     ValueError when shapes differ or the valid region holds a non-finite prediction
     (see `DepthMetricAccumulator`, which counts those instead).
     """
-    pred = _to_numpy_2d(pred, "prediction")
-    gt = _to_numpy_2d(gt, "ground truth")
+    pred = as_hw(pred, "prediction")
+    gt = as_hw(gt, "ground truth")
     if pred.shape != gt.shape:
         raise ValueError(f"prediction shape {pred.shape} != ground truth shape {gt.shape}")
     valid = valid_mask(gt, min_depth=min_depth, max_depth=max_depth, crop=crop)

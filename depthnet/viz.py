@@ -16,6 +16,8 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from depthnet.arrays import as_hw
+
 from depthnet.metrics import NYU_MAX_DEPTH, NYU_MIN_DEPTH
 
 COLORMAPS = {"magma": cv2.COLORMAP_MAGMA, "inferno": cv2.COLORMAP_INFERNO, "turbo": cv2.COLORMAP_TURBO}
@@ -24,14 +26,7 @@ FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
 def _hw(x) -> np.ndarray:
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().numpy()
-    a = np.asarray(x, dtype=np.float64)
-    while a.ndim > 2 and a.shape[0] == 1:
-        a = a[0]
-    if a.ndim != 2:
-        raise ValueError(f"expected an HxW map, got shape {np.shape(x)}")
-    return a
+    return as_hw(x, "map")
 
 
 def _colormap(name: str) -> int:
