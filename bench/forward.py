@@ -15,6 +15,7 @@ import statistics
 import time
 
 import torch
+from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.utils.flop_counter import FlopCounterMode
 
 from depthnet.models import build_model, count_parameters
@@ -43,7 +44,9 @@ def glpn_b4():
 
 
 def flops(model, x) -> int:
-    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+    """FLOPs with the math attention kernel: FlopCounterMode does not see inside the fused CPU
+    SDPA kernel, which would drop the attention matmuls (~23 GFLOPs of MiT-B4 at 480x640)."""
+    with torch.no_grad(), sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter:
         model(x)
     return counter.get_total_flops()
 
