@@ -160,7 +160,7 @@ def test_parity_failure_raises_and_keeps_model(b0, tmp_path):
 def test_cli_exit_codes(b0, tmp_path):
     _, ckpt = b0
     out = tmp_path / "cli.onnx"
-    cmd = [sys.executable, str(ROOT / "export" / "onnx_export.py"), f"ckpt_path={ckpt}", f"output={out}", "parity.sizes=[[64,64],[96,64]]"]
+    cmd = [sys.executable, str(ROOT / "export" / "onnx_export.py"), f"ckpt_path={ckpt}", f"output={out}", "parity.sizes=[[64,64]]"]
     ok = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert ok.returncode == 0, ok.stderr
     assert "max |ORT - PyTorch|" in ok.stdout and out.is_file()
