@@ -1,0 +1,40 @@
+# @package _global_
+# papers/000 on NYU Depth V2: depthnet_b4 from ImageNet MiT-B4 weights, AdamW, 50 epochs,
+# batch 10, random crop 448x576, SILog lambda 0.5. The paper does not give lr, weight decay or
+# schedule: lr 1e-4 (GLPDepth, BTS), wd 1e-2 (AdamW default), 2% linear warmup + poly 0.9 to
+# 0.1 lr (BTS); see docs/training.md.
+#   python train.py experiment=nyu_paper model.pretrained=/path/to/mit_b4.pth data.root=/path/to/nyu_depth_v2
+defaults:
+  - override /model: depthnet_b4
+  - override /data: nyu
+  - override /loss: paper
+  - override /optim: adamw
+  - override /sched: warmup_poly
+  - override /trainer: gpu
+
+task_name: nyu_paper
+
+model:
+  pretrained: ???        # required: MiT-B4 ImageNet weights (mit_b4.pth or HF nvidia/mit-b4)
+
+data:
+  augment:
+    crop_height: 448
+    crop_width: 576
+
+optim:
+  lr: 1.0e-4
+  weight_decay: 1.0e-2
+
+sched:
+  warmup_ratio: 0.02
+  power: 0.9
+  min_lr_ratio: 0.1
+
+trainer:
+  epochs: 50
+  batch_size: 10
+  precision: bf16        # fp32 batch 10 at 448x576 exceeds 24 GB (REFERENCE §8); add grad_checkpointing=true on 24 GB cards
+  val_every_epochs: 1
+  ckpt_every_steps: 1000
+  monitor: abs_rel

@@ -1,0 +1,24 @@
+# Training: python train.py [experiment=quickstart|nyu_paper|glpdepth_baseline] [group=option] [key=value ...]
+# Resume:   python train.py <same overrides> resume=RUN/checkpoints/last.pt [hydra.run.dir=RUN]
+# Multi-GPU: torchrun --nproc_per_node=N train.py <overrides>   (trainer.batch_size stays the global batch)
+defaults:
+  - _self_
+  - paths: default
+  - model: depthnet_b4
+  - data: nyu
+  - loss: paper
+  - optim: adamw
+  - sched: warmup_poly
+  - trainer: default
+  - logger: tensorboard
+  - experiment: null
+
+task_name: train
+seed: 42
+resume: null            # RUN/checkpoints/last.pt of an interrupted run: continue exactly
+
+hydra:
+  run:
+    dir: ${paths.log_dir}/${task_name}/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,6 @@
+defaults:
+  - default
+
+device: cuda
+precision: bf16
+num_workers: 8

@@ -1,0 +1,80 @@
+"""Start-of-run checks of the composed training config: a wrong value fails before any data
+is read or any model is built, with a message naming the field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from depthnet.metrics import METRIC_KEYS
+from depthnet.models import list_models
+
+
+class ConfigError(ValueError):
+    """An invalid training config value; the message names the field."""
+
+
+def micro_batch_size(cfg: DictConfig, world_size: int = 1) -> int:
+    """Per-rank batch of one forward pass: ``batch_size / (world_size * accumulate_grad_batches)``."""
+    return int(cfg.trainer.batch_size) // (world_size * int(cfg.trainer.accumulate_grad_batches))
+
+
+def _positive_int(value, name: str, allow_none: bool = False) -> None:
+    if value is None and allow_none:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"{name} must be a positive integer{' or null' if allow_none else ''}, got {value!r}")
+
+
+def check_config(cfg: DictConfig, world_size: int = 1) -> None:
+    """Raise `ConfigError` for the first invalid value found."""
+    m, t, d = cfg.model, cfg.trainer, cfg.data
+    # model
+    if m.name not in list_models():
+        raise ConfigError(f"model.name: unknown model {m.name!r}; available: {', '.join(list_models())}")
+    if OmegaConf.is_missing(m, "pretrained"):
+        raise ConfigError(
+            "model.pretrained is required by this experiment: pass model.pretrained=/path/to/mit_b4.pth "
+            "(official SegFormer ImageNet weights) or a HuggingFace nvidia/mit-b4 checkpoint"
+        )
+    if m.pretrained is not None and not Path(m.pretrained).is_file():
+        raise ConfigError(f"model.pretrained: file not found: {m.pretrained}")
+    # batches and steps
+    _positive_int(t.batch_size, "trainer.batch_size")
+    _positive_int(t.accumulate_grad_batches, "trainer.accumulate_grad_batches")
+    _positive_int(t.epochs, "trainer.epochs")
+    _positive_int(t.max_steps, "trainer.max_steps", allow_none=True)
+    _positive_int(t.val_batch_size, "trainer.val_batch_size")
+    _positive_int(t.max_nonfinite, "trainer.max_nonfinite")
+    _positive_int(cfg.logger.log_every_steps, "logger.log_every_steps")
+    for name in ("val_every_steps", "val_every_epochs", "ckpt_every_steps"):
+        _positive_int(t[name], f"trainer.{name}", allow_none=True)
+    ranks_x_accum = world_size * int(t.accumulate_grad_batches)
+    if t.batch_size % ranks_x_accum:
+        raise ConfigError(
+            f"trainer.batch_size={t.batch_size} (the global batch) is not divisible by world size {world_size} x "
+            f"trainer.accumulate_grad_batches={t.accumulate_grad_batches}"
+        )
+    if t.num_workers < 0:
+        raise ConfigError(f"trainer.num_workers must be >= 0, got {t.num_workers}")
+    if str(t.precision) not in ("32", "bf16", "fp16"):
+        raise ConfigError(f"trainer.precision must be 32, bf16 or fp16, got {t.precision!r}")
+    if t.monitor not in METRIC_KEYS:
+        raise ConfigError(f"trainer.monitor: unknown metric {t.monitor!r}; one of {METRIC_KEYS}")
+    if t.grad_clip_norm is not None and not t.grad_clip_norm > 0:
+        raise ConfigError(f"trainer.grad_clip_norm must be > 0 or null, got {t.grad_clip_norm}")
+    # data: the training crop must fit in the image
+    aug = d.get("augment") or {}
+    ch, cw = aug.get("crop_height"), aug.get("crop_width")
+    if ch is not None and cw is not None and d.get("height") is not None and d.get("width") is not None:
+        if ch > d.height or cw > d.width:
+            raise ConfigError(
+                f"data.augment.crop_height x crop_width = {ch}x{cw} is larger than the image "
+                f"data.height x data.width = {d.height}x{d.width}"
+            )
+    for name, value in (("data.augment.crop_height", ch), ("data.augment.crop_width", cw)):
+        if value is not None and value % 32:
+            raise ConfigError(f"{name}={value} must be a multiple of 32 (the network's stride)")
+    if cfg.resume is not None and not Path(cfg.resume).is_file():
+        raise ConfigError(f"resume: checkpoint not found: {cfg.resume}")

@@ -1,0 +1,290 @@
+"""The training loop, run in-process on the real configs shrunk to depthnet_b0 at 64x96
+(depthnet.training.loop): outputs, train-then-load, resume, interruption, guards, config checks,
+precision / accumulation / memory switches."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import pytest
+import torch
+
+from depthnet.checkpoint import load_checkpoint, load_model
+from depthnet.training import loop
+from depthnet.training.config import ConfigError
+from depthnet.training.distributed import StrideSampler
+from depthnet.training.seed import capture_rng_state, restore_rng_state
+from train_utils import make_cfg, state_dicts_equal, tb_image_tags, tb_scalars
+
+
+def _train(run_dir, *overrides):
+    return loop.main(make_cfg(run_dir, *overrides))
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """One tiny 6-step run shared by the read-only tests."""
+    run_dir = tmp_path_factory.mktemp("run")
+    summary = _train(run_dir)
+    return run_dir, summary
+
+
+# --------------------------------------------------------------------------- outputs
+def test_run_writes_checkpoints_metrics_and_tensorboard(finished_run):
+    run_dir, summary = finished_run
+    assert summary["steps"] == 6
+    assert (run_dir / "checkpoints" / "last.pt").is_file()
+    assert (run_dir / "checkpoints" / "best.pt").is_file()
+    records = json.loads((run_dir / "metrics.json").read_text())
+    assert [r["step"] for r in records] == [3, 6]  # every 3 steps; the last one at the end
+    assert all(r["num_images"] == 3 and r["protocol"]["split"] == "val" for r in records)
+    assert summary["final_metrics"]["abs_rel"] == records[-1]["abs_rel"]
+    scalars = tb_scalars(run_dir / "tb")
+    for tag in ("train/loss", "train/grad_norm", "train/images_per_s", "train/peak_rss_mib", "train/lr/decoder",
+                "train/lr/encoder", "val/abs_rel", "val/d1"):
+        assert tag in scalars, tag
+    assert [s for s, _ in scalars["train/loss"]] == [1, 2, 3, 4, 5, 6]
+    assert {"train/panel", "val/panel"} <= tb_image_tags(run_dir / "tb")
+    assert list((run_dir / "tb" / "hparams").glob("events.out.tfevents.*"))
+
+
+def test_checkpoint_contents_load_with_weights_only(finished_run):
+    run_dir, _ = finished_run
+    ckpt = load_checkpoint(run_dir / "checkpoints" / "last.pt")  # weights_only=True inside
+    for key in ("model", "model_config", "optimizer", "scheduler", "scaler", "step", "epoch", "best_metric", "config",
+                "version", "rng", "data_state"):
+        assert key in ckpt, key
+    assert ckpt["step"] == 6 and ckpt["epoch"] == 1  # 4 steps per epoch
+    assert ckpt["data_state"]["batches_in_epoch"] == 2
+    assert ckpt["config"]["model"]["name"] == "depthnet_b0"
+    assert ckpt["config"]["data"]["height"] == 64
+    assert not any(k.startswith(("module.", "_orig_mod.")) for k in ckpt["model"])
+    restore_rng_state(ckpt["rng"])  # the saved RNG state is usable as it is
+    best = load_checkpoint(run_dir / "checkpoints" / "best.pt")
+    assert best["monitor"] == "abs_rel"
+    assert best["best_metric"] == pytest.approx(min(r["abs_rel"] for r in json.loads((run_dir / "metrics.json").read_text())))
+
+
+def test_train_then_load_model_rebuilds_the_network(finished_run):
+    run_dir, summary = finished_run
+    model, ckpt = load_model(run_dir / "checkpoints" / "last.pt")
+    assert model.config.name == "depthnet_b0"
+    assert model.config.max_depth == 10.0 and model.config.drop_path_rate == 0.0
+    assert state_dicts_equal(model.state_dict(), ckpt["model"]) == []
+    from depthnet.data import build_dataset
+    from depthnet.inference import predict_depth
+    from depthnet.metrics import DepthMetricAccumulator
+
+    cfg = make_cfg(run_dir)
+    val = build_dataset(cfg.data, "val")
+    acc = DepthMetricAccumulator(min_depth=cfg.data.min_depth, max_depth=cfg.data.max_depth, crop=cfg.data.eval_crop)
+    images = torch.stack([val[i]["image"] for i in range(len(val))])
+    gts = torch.stack([val[i]["depth"] for i in range(len(val))])
+    acc.update_batch(predict_depth(model, images), gts)
+    # the rebuilt network reproduces the run's own final validation
+    assert acc.compute()["abs_rel"] == pytest.approx(summary["final_metrics"]["abs_rel"], rel=1e-5)
+
+
+# --------------------------------------------------------------------------- resume
+RESUME = ["model.overrides.drop_path_rate=0.2", "data.augment.rotate_deg=2.5"]  # randomness that must be restored
+
+
+def _interrupt_at(monkeypatch, call: int, exc=KeyboardInterrupt):
+    real, calls = loop.train_step, {"n": 0}
+
+    def step(run, batches):
+        calls["n"] += 1
+        if calls["n"] == call:
+            raise exc("simulated interruption")
+        return real(run, batches)
+
+    monkeypatch.setattr(loop, "train_step", step)
+
+
+def test_resume_after_interruption_is_bit_identical(tmp_path, monkeypatch):
+    # uninterrupted: 6 steps over two epochs (4 steps each)
+    _train(tmp_path / "full", *RESUME)
+    full = load_checkpoint(tmp_path / "full" / "checkpoints" / "last.pt")
+
+    # interrupted during step 4 (after 3 completed steps, between the regular saves at 2 and 4)
+    _interrupt_at(monkeypatch, 4)
+    with pytest.raises(KeyboardInterrupt):
+        _train(tmp_path / "cut", *RESUME)
+    cut = load_checkpoint(tmp_path / "cut" / "checkpoints" / "last.pt")
+    assert cut["step"] == 3 and cut["data_state"]["batches_in_epoch"] == 3
+    monkeypatch.undo()
+
+    _train(tmp_path / "cut", *RESUME, f"resume={tmp_path / 'cut' / 'checkpoints' / 'last.pt'}")
+    resumed = load_checkpoint(tmp_path / "cut" / "checkpoints" / "last.pt")
+    assert resumed["step"] == full["step"] == 6
+    assert state_dicts_equal(resumed["model"], full["model"]) == []
+    for a, b in zip(resumed["optimizer"]["state"].values(), full["optimizer"]["state"].values()):
+        assert torch.equal(a["exp_avg"], b["exp_avg"]) and torch.equal(a["exp_avg_sq"], b["exp_avg_sq"])
+    assert resumed["scheduler"]["_last_lr"] == full["scheduler"]["_last_lr"]
+    assert torch.equal(resumed["rng"]["torch"], full["rng"]["torch"])
+    # the loss curve continues exactly (per-step scalars of both event-file sets)
+    full_loss = dict(tb_scalars(tmp_path / "full" / "tb")["train/loss"])
+    cut_loss = dict(tb_scalars(tmp_path / "cut" / "tb")["train/loss"])
+    assert cut_loss == full_loss
+    records = json.loads((tmp_path / "cut" / "metrics.json").read_text())
+    assert [r["step"] for r in records] == [3, 6]
+
+
+def test_exception_mid_run_writes_last_checkpoint(tmp_path, monkeypatch):
+    _interrupt_at(monkeypatch, 2, exc=RuntimeError)
+    with pytest.raises(RuntimeError, match="simulated"):
+        _train(tmp_path, "trainer.ckpt_every_steps=100")
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["step"] == 1
+
+
+def test_resume_refuses_a_weights_only_checkpoint(finished_run, tmp_path):
+    run_dir, _ = finished_run
+    with pytest.raises(ValueError, match="not a training checkpoint"):
+        _train(tmp_path, f"resume={run_dir / 'checkpoints' / 'best.pt'}")
+
+
+# --------------------------------------------------------------------------- guards
+class _NaNAfter(torch.nn.Module):
+    """Wraps the real loss; returns NaN on the calls listed in `bad` (1-based)."""
+
+    def __init__(self, loss, bad):
+        super().__init__()
+        self.loss, self.bad, self.calls = loss, bad, 0
+
+    def forward(self, pred, gt):
+        self.calls += 1
+        out = self.loss(pred, gt)
+        return out * float("nan") if self.bad(self.calls) else out
+
+
+def _nan_loss(monkeypatch, bad):
+    real = loop.build_loss
+    monkeypatch.setattr(loop, "build_loss", lambda cfg: _NaNAfter(real(cfg), bad))
+
+
+def test_isolated_nonfinite_losses_are_skipped_and_counted(tmp_path, monkeypatch):
+    _nan_loss(monkeypatch, lambda n: n in (2, 3))
+    with pytest.warns(UserWarning, match="non-finite loss"):
+        summary = _train(tmp_path, "trainer.max_nonfinite=3")
+    assert summary["steps"] == 6 and summary["nonfinite_total"] == 2
+    ckpt = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert ckpt["nonfinite_total"] == 2
+    assert all(torch.isfinite(v).all() for v in ckpt["model"].values())
+
+
+def test_consecutive_nonfinite_losses_stop_without_touching_the_checkpoint(tmp_path, monkeypatch):
+    _nan_loss(monkeypatch, lambda n: n > 2)  # two good steps (last.pt at step 2), then NaN forever
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(loop.NonFiniteLossError, match="trainer.max_nonfinite=3"):
+            _train(tmp_path, "trainer.max_nonfinite=3")
+    ckpt = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert ckpt["step"] == 2
+    assert all(torch.isfinite(v).all() for v in ckpt["model"].values())
+
+
+def test_nan_weights_are_never_written(tmp_path, monkeypatch):
+    real = loop.train_step
+
+    def poison_after_step_3(run, batches):
+        out = real(run, batches)
+        if run.scheduler.last_epoch == 3:  # three updates done: corrupt the weights
+            with torch.no_grad():
+                next(run.net.parameters()).fill_(float("nan"))
+        return out
+
+    monkeypatch.setattr(loop, "train_step", poison_after_step_3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(loop.NonFiniteLossError):
+            _train(tmp_path, "trainer.max_nonfinite=2")
+    ckpt = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert ckpt["step"] == 2  # the step-4 save was refused
+    assert all(torch.isfinite(v).all() for v in ckpt["model"].values())
+
+
+@pytest.mark.parametrize(
+    "overrides, field",
+    [
+        (["data.augment.crop_height=128", "data.augment.crop_width=96"], "data.augment.crop_height"),
+        (["data.augment.crop_height=48", "data.augment.crop_width=64"], "multiple of 32"),
+        (["trainer.batch_size=0"], "trainer.batch_size"),
+        (["trainer.batch_size=3", "trainer.accumulate_grad_batches=2"], "trainer.batch_size"),
+        (["model.name=depthnet_b9"], "model.name"),
+        (["model.pretrained=/nonexistent/mit_b0.pth"], "model.pretrained"),
+        (["trainer.precision=16"], "trainer.precision"),
+        (["trainer.monitor=accuracy"], "trainer.monitor"),
+        (["resume=/nonexistent/last.pt"], "resume"),
+    ],
+)
+def test_invalid_config_fails_at_start_naming_the_field(tmp_path, overrides, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        _train(tmp_path, *overrides)
+    assert not (tmp_path / "checkpoints").exists()
+
+
+@pytest.mark.parametrize("experiment", ["nyu_paper", "glpdepth_baseline"])
+def test_paper_experiments_require_pretrained_weights(tmp_path, experiment):
+    cfg = make_cfg(tmp_path, f"experiment={experiment}", tiny=False)
+    assert cfg.trainer.epochs == {"nyu_paper": 50, "glpdepth_baseline": 25}[experiment]
+    assert cfg.trainer.batch_size == {"nyu_paper": 10, "glpdepth_baseline": 12}[experiment]
+    assert (cfg.data.augment.crop_height, cfg.data.augment.crop_width) == (448, 576)
+    with pytest.raises(ConfigError, match=r"model\.pretrained is required"):
+        loop.main(cfg)
+
+
+# --------------------------------------------------------------------------- switches
+def _final_params(run_dir):
+    return load_checkpoint(run_dir / "checkpoints" / "last.pt")["model"]
+
+
+SHORT = ["trainer.max_steps=2", "trainer.val_every_steps=null", "trainer.val_at_end=false", "logger.image_every_steps=null"]
+
+
+def test_gradient_accumulation_matches_the_full_batch(tmp_path):
+    _train(tmp_path / "full", *SHORT, "trainer.batch_size=4")
+    _train(tmp_path / "accum", *SHORT, "trainer.batch_size=4", "trainer.accumulate_grad_batches=2")
+    a, b = _final_params(tmp_path / "full"), _final_params(tmp_path / "accum")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5, msg=k)
+
+
+def test_grad_checkpointing_gives_identical_training(tmp_path):
+    _train(tmp_path / "plain", *SHORT, "model.overrides.drop_path_rate=0.1")
+    _train(tmp_path / "ckpt", *SHORT, "model.overrides.drop_path_rate=0.1", "trainer.grad_checkpointing=true")
+    assert state_dicts_equal(_final_params(tmp_path / "plain"), _final_params(tmp_path / "ckpt")) == []
+
+
+@pytest.mark.parametrize("precision", ["bf16", "fp16"])
+def test_mixed_precision_trains_with_fp32_loss(tmp_path, precision):
+    summary = _train(tmp_path, *SHORT, f"trainer.precision={precision}")
+    assert summary["steps"] == 2 and summary["nonfinite_total"] == 0
+    ckpt = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert (ckpt["scaler"] is not None) == (precision == "fp16")
+    assert all(v.dtype != torch.float16 and v.dtype != torch.bfloat16 for v in ckpt["model"].values())
+    assert all(v.isfinite().all() for v in ckpt["model"].values())
+
+
+def test_channels_last_and_compile_run_and_save_plain_keys(tmp_path):
+    _train(tmp_path, *SHORT, "trainer.channels_last=true", "trainer.compile=true", "trainer.compile_backend=eager")
+    model, ckpt = load_model(tmp_path / "checkpoints" / "last.pt")
+    assert not any("_orig_mod" in k for k in ckpt["model"])
+
+
+def test_max_steps_overrides_epochs(tmp_path):
+    summary = _train(tmp_path, *SHORT, "trainer.max_steps=5", "trainer.epochs=1")  # 4 steps per epoch
+    assert summary["steps"] == 5 and summary["epochs"] == 1
+
+
+def test_stride_sampler_covers_each_sample_once_without_padding():
+    shards = [list(StrideSampler(7, r, 3)) for r in range(3)]
+    assert sorted(i for s in shards for i in s) == list(range(7))
+    assert [len(StrideSampler(7, r, 3)) for r in range(3)] == [3, 2, 2]
+
+
+def test_rng_state_round_trip():
+    state = capture_rng_state()
+    a = torch.rand(3)
+    restore_rng_state(state)
+    assert torch.equal(a, torch.rand(3))
