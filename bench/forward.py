@@ -19,28 +19,7 @@ from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.utils.flop_counter import FlopCounterMode
 
 from depthnet.models import build_model, count_parameters
-
-
-def glpn_b4():
-    """transformers' GLPN with MiT-B4 sizes (random init: latency only), or None."""
-    try:
-        from transformers import GLPNConfig, GLPNForDepthEstimation
-    except ImportError:
-        return None
-    cfg = GLPNConfig(
-        depths=[3, 8, 27, 3], hidden_sizes=[64, 128, 320, 512], num_attention_heads=[1, 2, 5, 8],
-        sr_ratios=[8, 4, 2, 1], decoder_hidden_size=64, max_depth=10,
-    )
-
-    class Wrapped(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.net = GLPNForDepthEstimation(cfg)
-
-        def forward(self, x):
-            return self.net(pixel_values=x).predicted_depth
-
-    return Wrapped()
+from depthnet.models.reference import glpn_b4
 
 
 def flops(model, x) -> int:

@@ -139,10 +139,7 @@ def test_onnx_export_smoke_dynamic_height_width(tmp_path):
 
 def test_glpdepth_b4_matches_transformers_glpn_size():
     """transformers' GLPN is the published GLPDepth architecture: same parameter count."""
-    transformers = pytest.importorskip("transformers")
-    cfg = transformers.GLPNConfig(
-        depths=[3, 8, 27, 3], hidden_sizes=[64, 128, 320, 512], num_attention_heads=[1, 2, 5, 8],
-        sr_ratios=[8, 4, 2, 1], decoder_hidden_size=64, max_depth=10,
-    )
-    glpn = transformers.GLPNForDepthEstimation(cfg)
-    assert count_parameters(glpn) == count_parameters(build_model("glpdepth_b4")) == 61_220_903
+    pytest.importorskip("transformers")
+    from depthnet.models.reference import glpn_b4
+
+    assert count_parameters(glpn_b4()) == count_parameters(build_model("glpdepth_b4")) == 61_220_903
