@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.utils.flop_counter import FlopCounterMode
 
 from depthnet.export import (
@@ -48,10 +49,6 @@ from depthnet.export import (
 )
 from depthnet.inference import frame_to_tensor, model_input
 from depthnet.models import build_model, count_parameters
-
-#: MiT-B4 sizes (SegFormer): GLPNConfig() defaults are B0's (32-64-160-256, depths 2-2-2-2).
-B4_SIZES = dict(hidden_sizes=[64, 128, 320, 512], depths=[3, 8, 27, 3], num_attention_heads=[1, 2, 5, 8], sr_ratios=[8, 4, 2, 1])
-
 
 def physical_cores() -> int:
     """Distinct (package, core) pairs from sysfs; os.cpu_count() if that is not readable."""
@@ -90,7 +87,9 @@ def peak_matmul_flops(n: int = 2048, reps: int = 5) -> float:
 
 
 def count_flops(fn) -> int:
-    with FlopCounterMode(display=False) as counter:
+    """FLOPs of one call, with the math attention kernel: FlopCounterMode does not see inside
+    the fused CPU SDPA kernel (MiT-B4 attention is ~23 GFLOP at 480x640)."""
+    with sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter:
         fn()
     return int(counter.get_total_flops())
 
@@ -112,28 +111,23 @@ def time_interleaved(paths: dict, runs: int, warmup: int) -> dict[str, list[floa
     return times
 
 
-def glpn_b4():
-    """transformers' GLPN (the published GLPDepth architecture) with MiT-B4 sizes, or None."""
-    try:
-        from transformers import GLPNConfig, GLPNForDepthEstimation
-    except ImportError:
+def glpn_reference():
+    """transformers' GLPN-B4 (`depthnet.models.reference`), or (None, None) without transformers."""
+    from depthnet.models.reference import GLPN_B4_SIZES, glpn_b4
+
+    net = glpn_b4()
+    if net is None:
         return None, None
+    from transformers import GLPNConfig
+
     defaults = GLPNConfig()
-    cfg = GLPNConfig(**B4_SIZES)
+    used = net.net.config
     note = (
         f"GLPNConfig() defaults: hidden_sizes {list(defaults.hidden_sizes)}, depths {list(defaults.depths)} (MiT-B0); "
-        f"used: hidden_sizes {list(cfg.hidden_sizes)}, depths {list(cfg.depths)} (MiT-B4)"
+        f"used: hidden_sizes {list(used.hidden_sizes)}, depths {list(used.depths)} (MiT-B4)"
     )
-
-    class GLPN(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.net = GLPNForDepthEstimation(cfg)
-
-        def forward(self, x):
-            return self.net(pixel_values=x).predicted_depth
-
-    return GLPN().eval(), note
+    assert list(used.hidden_sizes) == GLPN_B4_SIZES["hidden_sizes"] and list(used.depths) == GLPN_B4_SIZES["depths"]
+    return net.eval(), note
 
 
 def main(argv=None) -> int:
@@ -185,7 +179,7 @@ def main(argv=None) -> int:
     frame = sample_frames(1, h, w, seed=123, split="test")[0]
     x = model_input(frame_to_tensor(frame), model)
     eager = {args.model: model, args.reference_model: build_model(args.reference_model).eval()}
-    glpn, note = (None, None) if args.no_glpn else glpn_b4()
+    glpn, note = (None, None) if args.no_glpn else glpn_reference()
     if glpn is not None:
         eager["transformers GLPN-B4"] = glpn
         results["notes"].append(note)
