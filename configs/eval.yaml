@@ -16,6 +16,7 @@ eval:
   max_depth: ${data.max_depth}
   flip_tta: false             # average with the horizontally flipped prediction
   resize_to_multiple: false   # resize inputs to a multiple of 32, prediction back to the GT size
+  calibration: null           # calibration YAML: evaluate D_c = c_o + c_s * D (python -m depthnet.calibration)
   batch_size: 1
   num_workers: 0
   device: cpu

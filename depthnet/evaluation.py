@@ -88,6 +88,7 @@ def run_inference(
     figure_indices: set[int] = frozenset(),
     error_stride: int = 0,
     targets: Mapping[str, Sequence[Mapping[str, Any]]] | None = None,
+    correction=None,
     desc: str = "eval",
 ) -> dict[str, Any]:
     """Predict every image of `dataset` and accumulate the metrics.
@@ -108,7 +109,9 @@ def run_inference(
                 f"{names[0]}: ground truth is {tuple(gts.shape[-2:])} but the image is {tuple(images.shape[-2:])}; "
                 "the protocol evaluates at the ground-truth resolution of the full frame"
             )
-        preds = predict_depth(model, images, flip_tta=flip_tta, resize_to_multiple=resize_to_multiple).float().cpu()
+        preds = predict_depth(
+            model, images, flip_tta=flip_tta, resize_to_multiple=resize_to_multiple, correction=correction
+        ).float().cpu()
         for b, name in enumerate(names):
             pred, gt = preds[b, 0].numpy(), gts[b, 0].numpy()
             m = acc.update(pred, gt)
@@ -170,6 +173,7 @@ def _protocol(ev: Mapping[str, Any], dataset_name: str, metrics: Mapping[str, An
         "max_depth": float(ev["max_depth"]),
         "tta": "flip" if ev["flip_tta"] else "none",
         "resize_to_multiple": bool(ev["resize_to_multiple"]),
+        "calibration": ev.get("calibration"),
         "checkpoint": ckpt,
     }
 
@@ -185,6 +189,15 @@ def scenario_table(rows: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _correction(path):
+    """The c_o/c_s linear correction (papers/000 eq. 3) of a calibration YAML, or None."""
+    if not path:
+        return None
+    from depthnet.calibration import LinearCorrection
+
+    return LinearCorrection.from_yaml(path)
+
+
 def evaluate_checkpoint(ckpt_path: str, dataset: Dataset, ev: Mapping[str, Any], out_dir: Path, dataset_name: str,
                         targets=None) -> dict[str, Any]:
     """Evaluate one checkpoint; writes its results, CSV, figures and (optionally) sensitivity table."""
@@ -196,6 +209,7 @@ def evaluate_checkpoint(ckpt_path: str, dataset: Dataset, ev: Mapping[str, Any],
         min_depth=float(ev["min_depth"]), max_depth=float(ev["max_depth"]), crop=ev["crop"],
         flip_tta=bool(ev["flip_tta"]), resize_to_multiple=bool(ev["resize_to_multiple"]),
         batch_size=int(ev["batch_size"]), num_workers=int(ev["num_workers"]), device=ev["device"],
+        correction=_correction(ev.get("calibration")),
     )
     figure_indices = _select_indices(len(dataset), int(ev["num_figure_images"]), int(ev["seed"]), ev.get("figure_indices")) if ev["figures"] else set()
     out = run_inference(

@@ -202,3 +202,25 @@ def test_evaluate_refuses_missing_and_foreign_checkpoints(tmp_path, b0_checkpoin
     bad = save_checkpoint(tmp_path / "bad.pt", state)
     with pytest.raises(ValueError, match="missing keys"):
         evaluate(compose_eval(SMALL + [f"ckpt_path={bad}", f"eval.out_dir={tmp_path}"]))
+
+
+def test_evaluate_applies_calibration_yaml(tmp_path, b0_checkpoint):
+    from depthnet.calibration import LinearCorrection
+    from depthnet.evaluation import evaluate
+
+    base = ["eval.figures=false", "eval.include_published=false"]
+    plain = evaluate(compose_eval(SMALL + base + [f"ckpt_path={b0_checkpoint}", f"eval.out_dir={tmp_path / 'a'}"]))[0]
+    LinearCorrection(0.5, 1.5).to_yaml(tmp_path / "calib.yaml")
+    corr = evaluate(compose_eval(SMALL + base + [f"ckpt_path={b0_checkpoint}", f"eval.out_dir={tmp_path / 'b'}",
+                                                 f"eval.calibration={tmp_path / 'calib.yaml'}"]))[0]
+    assert corr["protocol"]["calibration"].endswith("calib.yaml")
+    assert corr["metrics"]["rmse"] != pytest.approx(plain["metrics"]["rmse"])
+
+
+def test_correction_known_answer_with_oracle():
+    from depthnet.calibration import LinearCorrection
+
+    scaled = run_inference(Oracle(factor=1.1), DepthInImage(), **COMMON)["metrics"]
+    corrected = run_inference(Oracle(), DepthInImage(), **COMMON, correction=LinearCorrection(0.0, 1.1))["metrics"]
+    for k in ("rmse", "abs_rel", "silog"):
+        assert corrected[k] == pytest.approx(scaled[k], rel=1e-5)
