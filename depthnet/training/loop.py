@@ -333,19 +333,16 @@ def train_step(run: Run, micro_batches) -> tuple[float, float, bool, tuple]:
         run.scaler.unscale_(run.optimizer)
     max_norm = cfg.grad_clip_norm if cfg.grad_clip_norm else math.inf
     grad_norm = torch.nn.utils.clip_grad_norm_(run.net.parameters(), max_norm).item()
-    stepped = False
-    if loss_bad or (not math.isfinite(grad_norm) and run.scaler is None):
-        pass  # skipped: counted by the caller
-    else:
-        run.consistent = False
-        if run.scaler is not None:  # fp16: the scaler skips steps with inf/nan gradients itself
+    stepped = not loss_bad and (math.isfinite(grad_norm) or run.scaler is not None)
+    if stepped:
+        run.consistent = False  # until the caller has counted the step (see train_one_epoch)
+        if run.scaler is not None:  # fp16: the scaler itself skips steps with inf/nan gradients (overflow)
             run.scaler.step(run.optimizer)
-            run.scaler.update()
         else:
             run.optimizer.step()
         run.scheduler.step()
-        run.consistent = True
-        stepped = True
+    if run.scaler is not None:
+        run.scaler.update()
     run.optimizer.zero_grad(set_to_none=True)
     return mean_loss, grad_norm, stepped, (images, gts, preds.detach())
 
@@ -401,6 +398,7 @@ def train_one_epoch(run: Run, state: TrainState, progress: tqdm | None) -> None:
         state.step += 1
         state.nonfinite_in_row = 0
         state.rng = capture_rng_state()
+        run.consistent = True  # parameters, optimizer, scheduler and counters agree again
         window["loss"] += loss
         window["grad_norm"] += grad_norm
         window["images"] += cfg.batch_size

@@ -1,0 +1,71 @@
+"""``train.py`` from the command line (hydra) and under ``torchrun`` (DDP, gloo on CPU)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from depthnet.checkpoint import load_checkpoint
+from train_utils import ROOT, TINY, tb_scalars
+
+# DDP vs one process, same global batch: the per-step losses may differ only by float
+# summation order (gradients averaged over 2 ranks vs one batch gradient), amplified by 6 Adam steps
+DDP_LOSS_ATOL = 1e-4
+
+
+def _cli(*args: str, torchrun: int = 0, timeout: float = 120) -> subprocess.CompletedProcess:
+    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={torchrun}"] if torchrun else [sys.executable]
+    return subprocess.run([*launcher, str(ROOT / "train.py"), *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def test_cli_trains_into_the_hydra_run_dir(tmp_path):
+    run_dir = tmp_path / "run"
+    out = _cli(*TINY, "trainer.max_steps=2", "trainer.val_every_steps=null", f"hydra.run.dir={run_dir}")
+    assert out.returncode == 0, out.stderr[-3000:]
+    for rel in ("checkpoints/last.pt", "checkpoints/best.pt", "metrics.json", "tb", ".hydra/config.yaml", "train.log"):
+        assert (run_dir / rel).exists(), rel
+    ckpt = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    assert ckpt["step"] == 2
+    assert ckpt["config"]["paths"]["output_dir"] == str(run_dir)
+    assert "done: 2 steps" in (run_dir / "train.log").read_text()
+
+
+def test_cli_fails_clearly_without_pretrained_weights(tmp_path):
+    out = _cli("experiment=nyu_paper", f"hydra.run.dir={tmp_path}")
+    assert out.returncode != 0
+    assert "model.pretrained is required" in out.stderr
+    assert not (tmp_path / "checkpoints").exists()
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_match_one_process(tmp_path):
+    common = [*TINY, "trainer.batch_size=4", "trainer.max_steps=6", "data.num_train=16", "data.num_val=5",
+              "trainer.val_every_steps=3", "trainer.val_batch_size=2", "logger.image_every_steps=null"]
+    single = _cli(*common, f"hydra.run.dir={tmp_path / 'single'}")
+    assert single.returncode == 0, single.stderr[-3000:]
+    ddp = _cli(*common, f"hydra.run.dir={tmp_path / 'ddp'}", torchrun=2)
+    assert ddp.returncode == 0, ddp.stderr[-3000:]
+
+    one = dict(tb_scalars(tmp_path / "single" / "tb")["train/loss"])
+    two = dict(tb_scalars(tmp_path / "ddp" / "tb")["train/loss"])
+    assert sorted(one) == sorted(two) == [1, 2, 3, 4, 5, 6]
+    diffs = [abs(one[s] - two[s]) for s in one]
+    print(f"DDP vs single-process loss curve: max abs diff {max(diffs):.2e} over {len(diffs)} steps")
+    assert max(diffs) < DDP_LOSS_ATOL
+    assert diffs[0] < 1e-6  # identical weights and data at step 1
+
+    # rank 0 wrote one set of outputs; validation saw each of the 5 images exactly once
+    records = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
+    assert [r["step"] for r in records] == [3, 6]
+    assert all(r["num_images"] == 5 for r in records)
+    single_records = json.loads((tmp_path / "single" / "metrics.json").read_text())
+    assert records[-1]["abs_rel"] == pytest.approx(single_records[-1]["abs_rel"], rel=1e-3)
+    a = load_checkpoint(tmp_path / "single" / "checkpoints" / "last.pt")
+    b = load_checkpoint(tmp_path / "ddp" / "checkpoints" / "last.pt")
+    assert b["data_state"]["world_size"] == 2
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], b["model"][k], rtol=1e-3, atol=1e-4, msg=k)
