@@ -16,6 +16,7 @@ defaults:
 task_name: train
 seed: 42
 resume: null            # RUN/checkpoints/last.pt of an interrupted run: continue exactly
+required: []            # config keys that must be set (not null); experiments list theirs, checked at start
 
 hydra:
   run:

@@ -13,10 +13,8 @@ defaults:
   - override /sched: glpdepth
   - override /trainer: gpu
 
+required: [model.pretrained]   # MiT-B4 ImageNet weights (mit_b4.pth or HF nvidia/mit-b4); the run stops at start without them
 task_name: glpdepth_baseline
-
-model:
-  pretrained: ???        # required: GLPDepth also starts from ImageNet MiT-B4
 
 data:
   augment:

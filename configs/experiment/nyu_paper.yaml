@@ -12,10 +12,8 @@ defaults:
   - override /sched: warmup_poly
   - override /trainer: gpu
 
+required: [model.pretrained]   # MiT-B4 ImageNet weights (mit_b4.pth or HF nvidia/mit-b4); the run stops at start without them
 task_name: nyu_paper
-
-model:
-  pretrained: ???        # required: MiT-B4 ImageNet weights (mit_b4.pth or HF nvidia/mit-b4)
 
 data:
   augment:

@@ -33,11 +33,11 @@ def check_config(cfg: DictConfig, world_size: int = 1) -> None:
     # model
     if m.name not in list_models():
         raise ConfigError(f"model.name: unknown model {m.name!r}; available: {', '.join(list_models())}")
-    if OmegaConf.is_missing(m, "pretrained"):
-        raise ConfigError(
-            "model.pretrained is required by this experiment: pass model.pretrained=/path/to/mit_b4.pth "
-            "(official SegFormer ImageNet weights) or a HuggingFace nvidia/mit-b4 checkpoint"
-        )
+    for key in cfg.get("required") or []:  # keys an experiment needs set (e.g. nyu_paper: model.pretrained)
+        if OmegaConf.select(cfg, key, throw_on_missing=False) in (None, "???"):
+            hint = (": pass model.pretrained=/path/to/mit_b4.pth (official SegFormer ImageNet weights) or a "
+                    "HuggingFace nvidia/mit-b4 checkpoint" if key == "model.pretrained" else f": pass {key}=...")
+            raise ConfigError(f"{key} is required by this experiment{hint}")
     if m.pretrained is not None and not Path(m.pretrained).is_file():
         raise ConfigError(f"model.pretrained: file not found: {m.pretrained}")
     # batches and steps
