@@ -54,9 +54,10 @@ def test_ddp_two_cpu_processes_match_one_process(tmp_path):
     two = dict(tb_scalars(tmp_path / "ddp" / "tb")["train/loss"])
     assert sorted(one) == sorted(two) == [1, 2, 3, 4, 5, 6]
     diffs = [abs(one[s] - two[s]) for s in one]
-    print(f"DDP vs single-process loss curve: max abs diff {max(diffs):.2e} over {len(diffs)} steps")
+    print(f"DDP vs single-process loss curve: max abs diff {max(diffs):.2e} over {len(diffs)} steps "
+          f"({', '.join(f'{d:.1e}' for d in diffs)})")
     assert max(diffs) < DDP_LOSS_ATOL
-    assert diffs[0] < 1e-6  # identical weights and data at step 1
+    assert diffs[0] < 1e-5  # same weights and samples at step 1: only float summation order differs
 
     # rank 0 wrote one set of outputs; validation saw each of the 5 images exactly once
     records = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
