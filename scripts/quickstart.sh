@@ -10,7 +10,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 RUN=${1:-runs/quickstart}
-H=96; W=128   # the quickstart resolution (configs/experiment/quickstart.yaml)
+H=64; W=96    # the quickstart resolution and camera (configs/experiment/quickstart.yaml)
+SCENE=("+data.scene.camera_height=[1.1,1.5]" "+data.scene.pitch_deg=[-20.0,0.0]")
 mkdir -p "$RUN"
 
 echo "== 1/5 train: python train.py experiment=quickstart =="
@@ -18,7 +19,7 @@ $PY train.py experiment=quickstart hydra.run.dir="$RUN/train"
 CKPT="$RUN/train/checkpoints/best.pt"
 
 echo "== 2/5 evaluate on held-out synthetic rooms =="
-$PY evaluate.py ckpt_path="$CKPT" data=synthetic data.height=$H data.width=$W \
+$PY evaluate.py ckpt_path="$CKPT" data=synthetic data.height=$H data.width=$W "${SCENE[@]}" \
     eval.targets=synthetic eval.sensitivity=true hydra.run.dir="$RUN/eval"
 
 echo "== 3/5 calibrate the linear correction D_c = c_o + c_s * D =="
@@ -26,7 +27,7 @@ $PY -m depthnet.calibration fit --pairs "$RUN/eval/distance_pairs.csv" --robust 
 
 echo "== 4/5 export to ONNX with parity check =="
 $PY export/onnx_export.py ckpt_path="$CKPT" output="$RUN/model.onnx" embed_preprocessing=true \
-    calibration="$RUN/calibration.yaml" example_size="[$H,$W]" parity.sizes="[[$H,$W],[128,160]]" \
+    calibration="$RUN/calibration.yaml" example_size="[$H,$W]" parity.sizes="[[$H,$W],[96,128]]" \
     report="$RUN/export_report.json"
 
 echo "== 5/5 ground station on a synthetic stream with target boxes =="
