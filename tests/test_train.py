@@ -272,6 +272,23 @@ def test_channels_last_and_compile_run_and_save_plain_keys(tmp_path):
     assert not any("_orig_mod" in k for k in ckpt["model"])
 
 
+def test_dataloader_workers_and_determinism_switch_do_not_change_training(tmp_path):
+    # augmentation is seeded per sample, so the worker count cannot change what is trained on
+    _train(tmp_path / "main", *SHORT, "data.augment.rotate_deg=2.5")
+    _train(tmp_path / "workers", *SHORT, "data.augment.rotate_deg=2.5", "trainer.num_workers=2", "trainer.deterministic=true")
+    assert state_dicts_equal(_final_params(tmp_path / "main"), _final_params(tmp_path / "workers")) == []
+
+
+def test_glpdepth_recipe_groups_train(tmp_path):
+    # BatchNorm decoder, Adam, the GLPDepth schedule and loss: the groups of experiment=glpdepth_baseline
+    summary = _train(tmp_path, *SHORT, "model=glpdepth_b0", "loss=glpdepth", "optim=adam", "sched=glpdepth",
+                     "trainer.max_steps=4", "trainer.val_at_end=true")
+    assert summary["steps"] == 4 and summary["final_metrics"]["abs_rel"] is not None
+    model, ckpt = load_model(tmp_path / "checkpoints" / "last.pt")
+    assert model.config.arch == "glpdepth" and ckpt["config"]["optim"]["name"] == "adam"
+    assert ckpt["optimizer"]["param_groups"][0]["lr"] > 0
+
+
 def test_max_steps_overrides_epochs(tmp_path):
     summary = _train(tmp_path, *SHORT, "trainer.max_steps=5", "trainer.epochs=1")  # 4 steps per epoch
     assert summary["steps"] == 5 and summary["epochs"] == 1

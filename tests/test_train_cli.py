@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 import torch
@@ -39,6 +41,27 @@ def test_cli_fails_clearly_without_pretrained_weights(tmp_path):
     assert out.returncode != 0
     assert "model.pretrained is required" in out.stderr
     assert not (tmp_path / "checkpoints").exists()
+
+
+def test_killed_process_leaves_a_loadable_last_checkpoint(tmp_path):
+    """SIGKILL (no handler runs) at an arbitrary moment while last.pt is rewritten every step."""
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "train.py"), *TINY, "trainer.max_steps=500", "trainer.ckpt_every_steps=1",
+           "trainer.val_every_steps=null", "logger.image_every_steps=null", f"hydra.run.dir={run_dir}"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    last = run_dir / "checkpoints" / "last.pt"
+    try:
+        deadline = time.monotonic() + 120
+        while not last.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert last.exists(), "no checkpoint written"
+        time.sleep(0.7)  # a few more rewrites, then kill mid-whatever
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    ckpt = load_checkpoint(last)
+    assert ckpt["step"] >= 1
+    assert all(torch.isfinite(v).all() for v in ckpt["model"].values())
 
 
 @pytest.mark.slow

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -70,6 +71,17 @@ def test_schedule_endpoints(name):
         assert curve[total // 2] == pytest.approx(1.0)
         assert curve[total] == pytest.approx(0.3)
         assert min(curve) == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "configs" / "sched").glob("*.yaml")),
+                         ids=lambda p: p.stem)
+def test_shipped_schedule_configs_are_valid_and_non_negative(path):
+    cfg = OmegaConf.load(path)
+    for total in (7, 1000, 121150):
+        kw = schedule_kwargs(cfg, total)
+        steps = [*range(0, total + 3, max(1, total // 500)), total - 1, total]
+        values = [lr_multiplier(t, **kw) for t in steps]
+        assert min(values) >= 0.0 and max(values) <= 1.0 + 1e-12
 
 
 def test_warmup_is_linear_and_explicit_steps_win():
