@@ -64,7 +64,7 @@ class NonFiniteLossError(RuntimeError):
 class TrainState:
     """Counters saved in every checkpoint (with the RNG state of the last step boundary)."""
 
-    step: int = 0                # optimizer steps done (including skipped non-finite ones: no)
+    step: int = 0                # optimizer steps done (skipped non-finite steps do not count)
     epoch: int = 0               # current epoch, 0-based
     batches_in_epoch: int = 0    # global batches of `epoch` already consumed
     best_metric: float | None = None
@@ -474,7 +474,7 @@ def train(cfg: DictConfig, dist: D.DistInfo) -> dict[str, Any]:
                 run_validation(run, state)
             if epoch_done:
                 save_training_checkpoint(run, state, run.ckpt_dir / "last.pt")
-        if run.val_loader is not None and (t.val_at_end or t.val_every_steps or t.val_every_epochs):
+        if run.val_loader is not None and t.val_at_end:
             final = run_validation(run, state)
         save_training_checkpoint(run, state, run.ckpt_dir / "last.pt")
     except NonFiniteLossError:
@@ -497,8 +497,8 @@ def train(cfg: DictConfig, dist: D.DistInfo) -> dict[str, Any]:
         log.info("done: %d steps in %.1f min (%.2f steps/s); %s", state.step - start_step, elapsed / 60,
                  (state.step - start_step) / max(elapsed, 1e-9), format_metrics(final) if final else "no validation")
         log.info("best %s %s at step %s; checkpoints in %s", t.monitor, state.best_metric, state.best_step, run.ckpt_dir)
-        run.logger.hparams(resolved_config(cfg), {f"best_{t.monitor}": state.best_metric,
-                                                                          **{k: v for k, v in final.items() if k in ("abs_rel", "rmse", "d1")}})
+        final_scalars = {k: v for k, v in final.items() if k in ("abs_rel", "rmse", "d1")}
+        run.logger.hparams(resolved_config(cfg), {f"best_{t.monitor}": state.best_metric, **final_scalars})
         run.logger.close()
     return summary
 
