@@ -209,6 +209,7 @@ def test_nan_weights_are_never_written(tmp_path, monkeypatch):
     [
         (["data.augment.crop_height=128", "data.augment.crop_width=96"], "data.augment.crop_height"),
         (["data.augment.crop_height=48", "data.augment.crop_width=64"], "multiple of 32"),
+        (["data.height=80"], "data.height=80 must be a multiple of 32"),
         (["trainer.batch_size=0"], "trainer.batch_size"),
         (["trainer.batch_size=3", "trainer.accumulate_grad_batches=2"], "trainer.batch_size"),
         (["model.name=depthnet_b9"], "model.name"),

@@ -73,8 +73,11 @@ def check_config(cfg: DictConfig, world_size: int = 1) -> None:
                 f"data.augment.crop_height x crop_width = {ch}x{cw} is larger than the image "
                 f"data.height x data.width = {d.height}x{d.width}"
             )
-    for name, value in (("data.augment.crop_height", ch), ("data.augment.crop_width", cw)):
+    sizes = (("data.augment.crop_height", ch), ("data.augment.crop_width", cw)) if ch is not None else (
+        ("data.height", d.get("height")), ("data.width", d.get("width")))  # no crop: the network sees whole frames
+    for name, value in sizes:
         if value is not None and value % 32:
-            raise ConfigError(f"{name}={value} must be a multiple of 32 (the network's stride)")
+            raise ConfigError(f"{name}={value} must be a multiple of 32 (the network's stride); "
+                              "set data.augment.crop_height/crop_width to a multiple of 32")
     if cfg.resume is not None and not Path(cfg.resume).is_file():
         raise ConfigError(f"resume: checkpoint not found: {cfg.resume}")

@@ -22,7 +22,7 @@ import logging
 import math
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from depthnet.checkpoint import load_checkpoint, load_state_dict_checked, model_checkpoint, save_checkpoint, unwrap_model
+from depthnet.checkpoint import load_checkpoint, load_state_dict_checked, model_checkpoint, save_checkpoint
 from depthnet.inference import model_input, predict_depth
 from depthnet.losses import SILogLoss
 from depthnet.metrics import HIGHER_IS_BETTER, DepthMetricAccumulator, format_metrics
