@@ -87,17 +87,23 @@ def bench_nyu_layout(frames: int, workers: list[int], batch_size: int, epochs: i
     return rows
 
 
-def bench_synthetic(frames: int) -> list[tuple]:
+def bench_synthetic(frames: int, repeats: int = 3) -> list[tuple]:
     from depthnet.data import build_dataset
     from depthnet.data.synthetic import frame_seed, render_scene, texture_bank
 
     texture_bank()
-    render_scene(0, 480, 640)
-    t0, c0 = time.perf_counter(), time.process_time()
-    for i in range(frames):
-        render_scene(frame_seed(0, "train", i), 480, 640)
-    render_rate = frames / (time.perf_counter() - t0)
-    render_cpu_rate = frames / (time.process_time() - c0)  # per CPU-second: robust to a busy machine
+    for i in range(10):  # warm-up: workspace, caches and CPU clock settle over the first frames
+        render_scene(frame_seed(1, "train", i), 480, 640)
+    wall, cpu = [], []
+    for rep in range(repeats):  # median of `repeats` passes over the same frames
+        t0, c0 = time.perf_counter(), time.process_time()
+        for i in range(frames):
+            render_scene(frame_seed(0, "train", i), 480, 640)
+        wall.append(frames / (time.perf_counter() - t0))
+        cpu.append(frames / (time.process_time() - c0))  # per CPU-second: robust to a busy machine
+    render_rate, render_cpu_rate = float(np.median(wall)), float(np.median(cpu))
+    print(f"  render_scene 480x640, {repeats} passes of {frames} frames: "
+          + ", ".join(f"{r:.1f}" for r in wall) + " frames/s (wall)")
     cfg = OmegaConf.merge(OmegaConf.load(REPO / "configs" / "data" / "synthetic.yaml"),
                           {"height": 480, "width": 640, "num_train": frames,
                            "augment": {"crop_height": 448, "crop_width": 576, "rotate_deg": 2.5, "cutdepth_p": 0.25}})
@@ -106,7 +112,7 @@ def bench_synthetic(frames: int) -> list[tuple]:
     for i in range(frames):
         ds[i]
     ds_rate = frames / (time.perf_counter() - t0)
-    return [("synthetic: render_scene 480x640 (uint8 RGB + depth + meta)", 0, render_rate, render_cpu_rate),
+    return [(f"synthetic: render_scene 480x640 (uint8 RGB + depth + meta), median of {repeats}", 0, render_rate, render_cpu_rate),
             ("synthetic: train set 480x640 -> tensors + full augmentation", 0, ds_rate, ds_rate)]
 
 

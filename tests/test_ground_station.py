@@ -277,3 +277,43 @@ def test_model_without_depthnet_metadata_is_refused(tmp_path):
     with pytest.raises(ModelInputError, match="not a depthnet export"):
         OnnxDepthModel(path)
     assert cli_main(["--model", str(path), "--source", "synthetic", "--max-frames", "1"]) == 2
+
+
+@pytest.fixture()
+def http_video(tmp_path):
+    """A 6-frame MJPG clip served over HTTP from this process: a real stream URL for OpenCV."""
+    import functools
+    import http.server
+    import threading
+
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
+    for f in frames(6):
+        writer.write(f)
+    writer.release()
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Quiet, directory=str(tmp_path)))
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_address[1]}/clip.avi"
+    server.shutdown()
+    server.server_close()
+
+
+def test_runner_on_stream_url_ends_cleanly_when_the_stream_is_lost(models, tmp_path, http_video):
+    plain, _ = models
+    out, summary_path = tmp_path / "out.jsonl", tmp_path / "s.json"
+    rc = cli_main(["--model", str(plain), "--source", http_video, "--out", str(out), "--summary", str(summary_path)])
+    assert rc == 0
+    lines = read_jsonl(out)
+    check_schema(lines)
+    assert [line["frame"] for line in lines] == list(range(6))
+    stamps = [line["timestamp"] for line in lines]
+    assert stamps == sorted(stamps) and stamps[0] >= 0  # live source: seconds since the start
+    summary = json.loads(summary_path.read_text())
+    assert summary["frames_processed"] == 6
+    assert summary["end_reason"].startswith("stream lost")
