@@ -38,10 +38,11 @@ _DIRECTIONS = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, 
 
 
 def _depth_2d(depth) -> np.ndarray:
-    return as_hw(depth, "depth")
+    return as_hw(depth, "depth", dtype=None)  # no full-frame copy: only the samples are converted
 
 
 def _valid(values: np.ndarray) -> np.ndarray:
+    values = np.asarray(values, dtype=np.float64)
     return values[np.isfinite(values) & (values > 0)]
 
 

@@ -522,13 +522,21 @@ class OnnxDepthModel:
         if self.meta.embedded_preprocessing:
             frame = frame_bgr if size == (h, w) else cv2.resize(frame_bgr, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
             return np.ascontiguousarray(frame), size
-        rgb = frame_bgr[:, :, ::-1].astype(np.float32) * (1.0 / 255.0)
-        mean = np.asarray(self.meta.input_mean, dtype=np.float32)
-        std = np.asarray(self.meta.input_std, dtype=np.float32)
-        x = (rgb - mean) / std
+        scale, offset = self._bgr_affine()
+        x = frame_bgr.astype(np.float32)
+        x *= scale  # (v / 255 - mean) / std as one multiply-add, per BGR channel, in place
+        x += offset
         if size != (h, w):
             x = cv2.resize(x, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
-        return np.ascontiguousarray(x.transpose(2, 0, 1)[None]), size
+        return np.ascontiguousarray(x.transpose(2, 0, 1)[::-1][None]), size  # BGR HWC -> RGB NCHW
+
+    def _bgr_affine(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-channel scale 1 / (255 std) and offset -mean / std in BGR order, built once."""
+        if getattr(self, "_affine", None) is None:
+            mean = np.asarray(self.meta.input_mean, dtype=np.float64)[::-1]
+            std = np.asarray(self.meta.input_std, dtype=np.float64)[::-1]
+            self._affine = ((1.0 / (255.0 * std)).astype(np.float32), (-mean / std).astype(np.float32))
+        return self._affine
 
     def run(self, model_input: np.ndarray) -> np.ndarray:
         return self.session.run(None, {self.input_name: model_input})[0]
@@ -710,7 +718,7 @@ def quantize_int8(
     *,
     mode: str = "dynamic",
     calibration_inputs: Sequence[np.ndarray] | None = None,
-    op_types: Sequence[str] | None = ("MatMul", "Conv"),
+    op_types: Sequence[str] | None = ("MatMul",),
     per_channel: bool = True,
     workdir: str | Path | None = None,
 ) -> None:
@@ -719,8 +727,10 @@ def quantize_int8(
     ``mode="dynamic"``: int8 weights, activations quantised at run time (MatMulInteger /
     ConvInteger); no calibration. ``mode="static"``: QDQ format, uint8 activations with ranges
     from ``calibration_inputs`` (MinMax: the calibrator keeps per-tensor min/max only), int8 weights
-    (per channel). ``op_types``: which ops to quantise; LayerNorm, Softmax, GELU, Resize and
-    the head stay fp32 either way. The metadata is copied with ``precision=int8_<mode>``.
+    (per channel). ``op_types``: which ops to quantise (default MatMul only: with trained
+    weights, int8 convolutions cost depthnet_b4 3-11 % abs rel vs fp32 - the SimpleGate decoder
+    multiplies two quantised conv outputs - and ConvInteger is slow on CPU; docs/deployment.md
+    section 4); LayerNorm, Softmax, GELU, Resize and the head stay fp32 either way. The metadata is copied with ``precision=int8_<mode>``.
     """
     import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_dynamic, quantize_static
@@ -781,7 +791,7 @@ def make_reduced_precision(
     *,
     calibration_frames: Sequence[np.ndarray] = (),
     eval_frames: Sequence[np.ndarray] = (),
-    int8_ops: Sequence[str] | None = ("MatMul", "Conv"),
+    int8_ops: Sequence[str] | None = ("MatMul",),
     provider: str = "cpu",
     fp16_head_fp32: bool = False,
 ) -> dict[str, dict[str, Any]]:

@@ -10,6 +10,7 @@ uint8 HxWx3. `ModelConfig.input_mean/std` (RGB order) hold the normalisation.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -22,9 +23,17 @@ SIZE_MULTIPLE = 32
 
 def normalize(images: torch.Tensor, mean: Sequence[float], std: Sequence[float]) -> torch.Tensor:
     """(B, 3, H, W) RGB in [0, 1] -> (x - mean) / std."""
-    m = torch.as_tensor(mean, dtype=images.dtype, device=images.device).view(1, 3, 1, 1)
-    s = torch.as_tensor(std, dtype=images.dtype, device=images.device).view(1, 3, 1, 1)
+    m, s = _normalization_tensors(tuple(map(float, mean)), tuple(map(float, std)), images.device, images.dtype)
     return (images - m) / s
+
+
+@functools.lru_cache(maxsize=32)
+def _normalization_tensors(mean: tuple, std: tuple, device: torch.device, dtype: torch.dtype):
+    """(1, 3, 1, 1) mean and std on `device`, built once: no host-to-device copy per batch."""
+    with torch.inference_mode(False):  # normal tensors even when first built during inference
+        m = torch.tensor(mean, dtype=dtype, device=device).view(1, 3, 1, 1)
+        s = torch.tensor(std, dtype=dtype, device=device).view(1, 3, 1, 1)
+    return m, s
 
 
 def model_input(images01: torch.Tensor, model: nn.Module) -> torch.Tensor:

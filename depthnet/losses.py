@@ -66,9 +66,9 @@ class SILogLoss(nn.Module):
         with torch.autocast(device_type=pred.device.type, enabled=False):
             pred, gt = pred.float(), gt.float()
             valid = torch.isfinite(gt) & (gt > self.min_depth)
-            safe_gt = torch.where(valid, gt, torch.ones_like(gt))
+            safe_gt = torch.where(valid, gt, 1.0)
             d = torch.log(pred.clamp(min=self.eps)) - torch.log(safe_gt.clamp(min=self.eps))
-            d = torch.where(valid, d, torch.zeros_like(d))
+            d = torch.where(valid, d, 0.0)
             dims = tuple(range(1, d.dim())) if self.per_image else tuple(range(d.dim()))
             n = valid.sum(dim=dims).float()
             s1, s2 = d.sum(dim=dims), (d * d).sum(dim=dims)
@@ -77,7 +77,7 @@ class SILogLoss(nn.Module):
             loss = s2 / n_safe - self.lambd * (s1 / n_safe) ** 2
             if self.sqrt:
                 loss = torch.sqrt(loss.clamp(min=1e-12))
-            loss = torch.where(has, loss, torch.zeros_like(loss))
-            if not bool(has.any()):
-                return pred.sum() * 0.0  # no valid pixel in the batch: zero loss, graph kept
-            return self.scale * loss.sum() / has.sum()
+            loss = torch.where(has, loss, 0.0)
+            # mean over the images with a valid pixel; a batch without any gives 0 with the
+            # graph kept (no host sync to test for it)
+            return self.scale * loss.sum() / has.sum().clamp(min=1)

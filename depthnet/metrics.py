@@ -92,27 +92,31 @@ def compute_depth_metrics(
     ValueError when shapes differ or the valid region holds a non-finite prediction
     (see `DepthMetricAccumulator`, which counts those instead).
     """
-    pred = as_hw(pred, "prediction")
-    gt = as_hw(gt, "ground truth")
+    pred = as_hw(pred, "prediction", dtype=None)  # no full-frame float64 copies: only the
+    gt = as_hw(gt, "ground truth", dtype=None)    # valid pixels are converted below
     if pred.shape != gt.shape:
         raise ValueError(f"prediction shape {pred.shape} != ground truth shape {gt.shape}")
-    valid = valid_mask(gt, min_depth=min_depth, max_depth=max_depth, crop=crop)
+    t, b, l, r = crop_bounds(crop, *gt.shape)
+    pred, gt = pred[t:b, l:r], gt[t:b, l:r]
+    valid = valid_mask(gt, min_depth=min_depth, max_depth=max_depth, crop=None)
     if not valid.any():
         return None
-    p, g = pred[valid], gt[valid]
+    p, g = pred[valid].astype(np.float64), gt[valid].astype(np.float64)
     if not np.isfinite(p).all():
         raise ValueError(f"prediction has {int((~np.isfinite(p)).sum())} non-finite values in the valid region")
     p = np.clip(p, min_depth, max_depth)
     ratio = np.maximum(g / p, p / g)
     err = g - p
+    err2 = err * err
     log_diff = np.log(p) - np.log(g)
-    silog_var = max(float(np.mean(log_diff**2) - np.mean(log_diff) ** 2), 0.0)
+    mean_ld2 = float(np.mean(log_diff * log_diff))
+    silog_var = max(mean_ld2 - float(np.mean(log_diff)) ** 2, 0.0)
     return {
         "abs_rel": float(np.mean(np.abs(err) / g)),
-        "sq_rel": float(np.mean(err**2 / g)),
-        "rmse": float(np.sqrt(np.mean(err**2))),
-        "rmse_log": float(np.sqrt(np.mean(log_diff**2))),
-        "log10": float(np.mean(np.abs(np.log10(p) - np.log10(g)))),
+        "sq_rel": float(np.mean(err2 / g)),
+        "rmse": float(np.sqrt(np.mean(err2))),
+        "rmse_log": float(np.sqrt(mean_ld2)),
+        "log10": float(np.mean(np.abs(log_diff)) / math.log(10.0)),
         "silog": float(100.0 * math.sqrt(silog_var)),
         "d1": float(np.mean(ratio < 1.25)),
         "d2": float(np.mean(ratio < 1.25**2)),

@@ -38,8 +38,11 @@ def _colormap(name: str) -> int:
 def _apply_fixed_range(values: np.ndarray, vmax: float, cmap: str, invalid: np.ndarray, invalid_color) -> np.ndarray:
     if not vmax > 0:
         raise ValueError(f"the colour range maximum must be > 0, got {vmax}")
-    scaled = np.clip(np.nan_to_num(values, nan=0.0, posinf=vmax, neginf=0.0) / vmax, 0.0, 1.0)
-    out = cv2.applyColorMap(np.round(scaled * 255.0).astype(np.uint8), _colormap(cmap))
+    # float32, in place after the one copy nan_to_num makes (this runs per ground-station frame)
+    scaled = np.nan_to_num(values.astype(np.float32), nan=0.0, posinf=vmax, neginf=0.0, copy=False)
+    scaled *= np.float32(255.0 / vmax)
+    np.clip(scaled, 0.0, 255.0, out=scaled)
+    out = cv2.applyColorMap(np.rint(scaled, out=scaled).astype(np.uint8), _colormap(cmap))
     out[invalid] = np.asarray(invalid_color, dtype=np.uint8)
     return out
 

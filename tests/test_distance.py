@@ -48,11 +48,9 @@ def test_box_over_a_step_edge():
     assert box_distance(depth, box, "d_min") == 2.0
     assert box_distance(depth, box, "d_avg") == pytest.approx(3.0)
     assert box_distance(depth, box, "d_median") == pytest.approx(3.0)
-    # 17pt: centre x = 32 and the +x samples are at 2 m, the -x samples at 4 m
-    pts = seventeen_point_pattern(box)
-    expected = np.where(pts[:, 0] >= 32, 2.0, 4.0).mean()
-    assert box_distance(depth, box, "17pt") == pytest.approx(expected)
-    assert 2.0 < expected < 3.0
+    # 17pt by hand: centre x = 32 (2 m); per ring 3 points at +x (2 m), 2 at x = 32 (2 m),
+    # 3 at -x (4 m): 11 samples at 2 m and 6 at 4 m
+    assert box_distance(depth, box, "17pt") == pytest.approx((11 * 2.0 + 6 * 4.0) / 17)
 
 
 def test_partly_outside_box_is_clipped():

@@ -68,14 +68,29 @@ def test_known_scale_factor_gives_hand_computed_metrics():
         exp_abs.append(np.mean(np.abs(p - d) / d))
     assert m["rmse"] == pytest.approx(np.mean(exp_rmse), rel=1e-4)
     assert m["abs_rel"] == pytest.approx(np.mean(exp_abs), rel=1e-4)
-    assert m["abs_rel"] < 0.1 + 1e-6  # clipping at 10 m only lowers it
-    assert m["d1"] == 1.0 and m["silog"] < 5.0  # a pure scale error is almost scale invariant
+    # gt < 9 m, so nothing is clipped: abs rel is exactly 0.1, and SILog (lambda 1 inside the
+    # sqrt, REFERENCE §7) of a pure scale error is 0
+    assert m["abs_rel"] == pytest.approx(0.1, rel=1e-5)
+    assert m["d1"] == 1.0 and m["silog"] == pytest.approx(0.0, abs=1e-3)
 
 
-def test_flip_tta_with_symmetric_oracle_is_unchanged():
-    a = run_inference(Oracle(1.2), DepthInImage(), **COMMON)["metrics"]
-    b = run_inference(Oracle(1.2), DepthInImage(), **COMMON, flip_tta=True)["metrics"]
-    assert b["rmse"] == pytest.approx(a["rmse"], rel=1e-6)
+class RampOracle(Oracle):
+    """1.2 x the encoded depth plus a left-to-right ramp 0..0.5 m: flip TTA averages the ramp
+    with its mirror image, 0.25 m everywhere, so plain and TTA inference have different known answers."""
+
+    def forward(self, x):
+        return x[:, :1] * 12.0 + torch.linspace(0.0, 0.5, x.shape[-1])
+
+
+def test_flip_tta_averages_with_the_mirrored_prediction():
+    ds = DepthInImage()
+    plain = run_inference(RampOracle(), ds, **COMMON)["metrics"]
+    tta = run_inference(RampOracle(), ds, **COMMON, flip_tta=True)["metrics"]
+    ramp = np.linspace(0.0, 0.5, 96)
+    for metrics, offset in ((plain, ramp[None, :]), (tta, 0.25)):
+        rmse = [math.sqrt(np.mean((np.clip(1.2 * d.astype(np.float64) + offset, 1e-3, 10.0) - d) ** 2)) for d in ds.depths]
+        assert metrics["rmse"] == pytest.approx(np.mean(rmse), rel=1e-4)
+    assert abs(plain["rmse"] - tta["rmse"]) > 1e-3
 
 
 def test_empty_images_are_skipped_and_nonfinite_counted():

@@ -217,7 +217,10 @@ def test_synthetic_source_with_scale_and_embedded_correction(models, tmp_path):
     lines = read_jsonl(out)
     check_schema(lines)
     assert len(lines) == 2 and all("scale" in line for line in lines)
+    assert sum(len(line["boxes"]) for line in lines) > 0  # the synthetic rooms' visible blocks
     assert all("gt_distance" in b for line in lines for b in line["boxes"])
+    scales = [line["scale"] for line in lines if line["scale"] is not None]
+    assert all(s > 0 for s in scales) and summary.scale_frames == len(scales)
     assert summary.scale_recovery and "embedded" in summary.correction
 
 

@@ -267,10 +267,17 @@ def test_mixed_precision_trains_with_fp32_loss(tmp_path, precision):
     assert all(v.isfinite().all() for v in ckpt["model"].values())
 
 
-def test_channels_last_and_compile_run_and_save_plain_keys(tmp_path):
-    _train(tmp_path, *SHORT, "trainer.channels_last=true", "trainer.compile=true", "trainer.compile_backend=eager")
-    model, ckpt = load_model(tmp_path / "checkpoints" / "last.pt")
+def test_channels_last_and_compile_train_the_same_and_save_plain_keys(tmp_path):
+    _train(tmp_path / "plain", *SHORT)
+    summary = _train(tmp_path / "fast", *SHORT, "trainer.channels_last=true", "trainer.compile=true",
+                     "trainer.compile_backend=eager")
+    assert summary["steps"] == 2
+    model, ckpt = load_model(tmp_path / "fast" / "checkpoints" / "last.pt")
     assert not any("_orig_mod" in k for k in ckpt["model"])
+    a, b = _final_params(tmp_path / "plain"), _final_params(tmp_path / "fast")
+    assert a.keys() == b.keys()
+    for k in a:  # same maths in another memory layout: equal up to summation order
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5, msg=k)
 
 
 def test_dataloader_workers_and_determinism_switch_do_not_change_training(tmp_path):

@@ -326,13 +326,18 @@ def train_step(run: Run, micro_batches) -> tuple[float, float, bool, tuple]:
     # [mean loss over ranks, number of ranks with a non-finite loss]
     stats = torch.stack([loss_sum / accum, (~torch.isfinite(loss_sum)).float()])
     stats = D.all_reduce_sum(stats)
-    loss_bad = stats[1].item() > 0
-    mean_loss = stats[0].item() / run.dist.world_size
 
     if run.scaler is not None:
         run.scaler.unscale_(run.optimizer)
-    max_norm = cfg.grad_clip_norm if cfg.grad_clip_norm else math.inf
-    grad_norm = torch.nn.utils.clip_grad_norm_(run.net.parameters(), max_norm).item()
+    if cfg.grad_clip_norm:
+        total_norm = torch.nn.utils.clip_grad_norm_(run.net.parameters(), cfg.grad_clip_norm)
+    else:  # the norm is logged; clipping at inf would rewrite every gradient times 1.0
+        grads = [p.grad for p in run.net.parameters() if p.grad is not None]
+        total_norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros((), device=device)
+    # one device-to-host transfer per step for the loss, the non-finite flag and the norm
+    loss_total, n_bad, grad_norm = torch.stack([stats[0], stats[1], total_norm.to(stats.dtype)]).tolist()
+    loss_bad = n_bad > 0
+    mean_loss = loss_total / run.dist.world_size
     stepped = not loss_bad and (math.isfinite(grad_norm) or run.scaler is not None)
     if stepped:
         run.consistent = False  # until the caller has counted the step (see train_one_epoch)
@@ -405,7 +410,8 @@ def train_one_epoch(run: Run, state: TrainState, progress: tqdm | None) -> None:
         window["steps"] += 1
         if progress is not None:
             progress.update(1)
-            progress.set_postfix(loss=f"{loss:.4f}", lr=f"{run.optimizer.param_groups[0]['lr']:.2e}", epoch=state.epoch)
+            progress.set_postfix(loss=f"{loss:.4f}", lr=f"{run.optimizer.param_groups[0]['lr']:.2e}", epoch=state.epoch,
+                                 refresh=False)  # drawn at tqdm's own interval
         if state.step % lcfg.log_every_steps == 0:
             log_train(run, state, window)
             window = dict(loss=0.0, grad_norm=0.0, images=0, steps=0, t0=time.perf_counter())
