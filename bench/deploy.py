@@ -3,7 +3,8 @@
     python bench/deploy.py [--runs 3 --warmup 1 --threads N --ckpt CKPT --out-md FILE --json FILE]
 
 Paths: PyTorch eager fp32 depthnet_b4; ONNX Runtime fp32, fp16 and int8 (dynamic, static QDQ)
-depthnet_b4; PyTorch eager glpdepth_b4 and transformers' GLPN-B4 (random init, B4 sizes) when
+depthnet_b4; PyTorch bf16 channels_last depthnet_b4 (`TorchDepthModel`, the ground station's
+checkpoint backend); PyTorch eager glpdepth_b4 and transformers' GLPN-B4 (random init, B4 sizes) when
 transformers is installed. Reports the median latency over ``--runs`` after ``--warmup`` runs,
 ratios against the GLPDepth reference (transformers GLPN-B4, else our glpdepth_b4), the depth
 error of each reduced-precision model against ORT fp32 (abs rel, share within 1.25, max abs),
@@ -39,6 +40,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from depthnet.export import (
     OnnxDepthModel,
+    TorchDepthModel,
     convert_fp16,
     depth_error,
     export_onnx,
@@ -142,7 +144,8 @@ def main(argv=None) -> int:
     p.add_argument("--ckpt", help="trained depthnet checkpoint (else random init)")
     p.add_argument("--precisions", default="fp16,int8_dynamic,int8_dynamic_matmul,int8_static",
                    help="reduced-precision ORT paths: fp16, fp16_head32, int8_dynamic, int8_dynamic_matmul, int8_static")
-    p.add_argument("--int8-ops", default="MatMul,Conv", help="ops quantised to int8")
+    p.add_argument("--int8-ops", default="MatMul,Conv", help="ops quantised to int8 by int8_dynamic / int8_static (int8_dynamic_matmul: MatMul only)")
+    p.add_argument("--torch-precisions", default="bf16", help="PyTorch reduced-precision paths (TorchDepthModel): bf16, or '' for none")
     p.add_argument("--calibration-frames", type=int, default=4, help="synthetic frames for int8_static")
     p.add_argument("--eval-frames", type=int, default=2, help="synthetic frames for the error vs fp32")
     p.add_argument("--optimization", default="all", choices=["disable", "basic", "extended", "all"], help="ORT graph optimisation level")
@@ -257,6 +260,17 @@ def main(argv=None) -> int:
             results["paths"][label] = {"kind": f"ORT {precision}", "error": f"{type(e).__name__}: {e}"}
             log(f"{precision}: failed: {type(e).__name__}: {e}")
 
+    # ------------------------------------------------------------------ PyTorch reduced precision
+    for precision in [p for p in args.torch_precisions.split(",") if p]:
+        label = f"{args.model} PyTorch {precision} channels_last"
+        tm = TorchDepthModel(model, precision, threads=threads)
+        xin, _ = tm.prepare(frame)
+        stats = {"kind": f"PyTorch eager {precision} (channels_last)", "floor_ms": 1000 * flops[args.model] / peak}
+        stats.update(merge_errors([depth_error(r, tm.predict(f)) for r, f in zip(ref_depths, eval_frames)]))
+        log(f"{label}: abs rel vs fp32 {100 * stats['abs_rel']:.4f}%, max abs {stats['max_abs']:.4f} m")
+        results["paths"][label] = stats
+        runners[label] = lambda tm=tm, xin=xin: tm.run(xin)
+
     # ------------------------------------------------------------------ timing, all paths together
     load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     log(f"timing {len(runners)} paths round-robin: {args.warmup} warm-up + {args.runs} timed rounds (load average {load0:.1f})")
@@ -288,7 +302,7 @@ def main(argv=None) -> int:
             f"{err('max_abs', '.4f')} | {gflop} | {s.get('floor_ms', float('nan')):.0f} |"
         )
     ort_fp32 = results["paths"].get(f"{args.model} ORT fp32")
-    reduced = {k: v for k, v in results["paths"].items() if "ORT" in k and "abs_rel" in v}
+    reduced = {k: v for k, v in results["paths"].items() if "abs_rel" in v}  # ORT fp16/int8 and PyTorch bf16
     good = {k: v for k, v in reduced.items() if v["abs_rel"] <= 0.01}
     best = min(good.items(), key=lambda kv: kv[1]["median_ms"]) if good else None
     targets = []

@@ -22,6 +22,7 @@ exactly like ``predict_depth(resize_to_multiple=True)``.
 from __future__ import annotations
 
 import contextlib
+import copy
 import hashlib
 import io
 import json
@@ -40,7 +41,17 @@ import torch.nn.functional as F
 from torch import nn
 
 import depthnet
-from depthnet.inference import SIZE_MULTIPLE, FramePreprocess, fit_size, frame_to_tensor, normalize, predict_depth
+from depthnet.inference import (
+    INFERENCE_PRECISIONS,
+    SIZE_MULTIPLE,
+    FramePreprocess,
+    fit_size,
+    frame_to_tensor,
+    model_input,
+    normalize,
+    predict_depth,
+    prepare_inference_model,
+)
 
 log = logging.getLogger(__name__)
 
@@ -551,6 +562,93 @@ class OnnxDepthModel:
         if depth.shape != (h, w):
             depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_LINEAR)
         return depth
+
+
+class TorchDepthModel:
+    """A depthnet checkpoint run by PyTorch, with the interface of `OnnxDepthModel`
+    (``meta``, ``path``, ``providers``, ``prepare``, ``run``, ``predict``), so the ground station
+    and ``bench/deploy.py`` can use it in place of an ONNX model.
+
+    Inference is the shared path of `depthnet.inference` (`prepare_inference_model`,
+    `predict_depth`): normalisation from the checkpoint's model config, frames whose sides are
+    not multiples of 32 resized and the depth resized back. ``precision="bf16"`` (channels_last)
+    is this CPU's fastest reduced-precision path (docs/deployment.md section 4). The correction
+    is never embedded: the runner applies ``--calibration`` on the host.
+    """
+
+    def __init__(self, model_or_path, precision: str = "fp32", *, device: str = "cpu", threads: int | None = None,
+                 channels_last: bool | None = None) -> None:
+        if precision not in INFERENCE_PRECISIONS:
+            raise ValueError(f"unknown precision {precision!r} for a PyTorch model; expected one of {INFERENCE_PRECISIONS}")
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            raise ProviderUnavailableError(f"device {device!r} requested but torch.cuda.is_available() is False")
+        if threads:
+            torch.set_num_threads(int(threads))
+        if isinstance(model_or_path, nn.Module):  # a copy: the caller's network keeps its dtype and layout
+            net, self.path = copy.deepcopy(model_or_path), Path("<in-memory model>")
+        else:
+            from depthnet.checkpoint import load_model
+
+            self.path = Path(model_or_path)
+            if not self.path.is_file():
+                raise FileNotFoundError(f"checkpoint not found: {self.path}")
+            net, _ = load_model(self.path)
+        if not hasattr(net, "config") or not hasattr(net.config, "to_dict"):
+            raise ModelInputError(f"{self.path}: not a depthnet network (no model config)")
+        self.net = prepare_inference_model(net, precision, channels_last=channels_last, device=device)
+        self.device = torch.device(device)
+        self.channels_last = bool(channels_last if channels_last is not None else precision == "bf16")
+        self.meta = DeployMetadata.create(
+            net.config.to_dict(), embed_preprocessing=False, resize_to_multiple=True, exporter="pytorch (no export)",
+            opset=0, precision=precision, checkpoint=str(self.path),
+        )
+        layout = ", channels_last" if self.channels_last else ""
+        self.providers = [f"PyTorch {self.device.type} {precision}{layout}"]
+
+    def prepare(self, frame_bgr: np.ndarray) -> tuple[torch.Tensor, tuple[int, int]]:
+        """The normalised (1, 3, H, W) network input for one frame, at a multiple-of-32 size."""
+        if not isinstance(frame_bgr, np.ndarray) or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.size == 0:
+            raise ModelInputError(f"expected a BGR HxWx3 frame, got {getattr(frame_bgr, 'shape', type(frame_bgr))}")
+        h, w = frame_bgr.shape[:2]
+        size = fit_size(h, w)
+        x = model_input(frame_to_tensor(frame_bgr).to(self.device), self.net)
+        if size != (h, w):
+            x = F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+        return x.to(next(self.net.parameters()).dtype), size
+
+    @torch.inference_mode()
+    def run(self, model_input: torch.Tensor) -> torch.Tensor:
+        """The network alone on a prepared input (what `bench/deploy.py` times)."""
+        return self.net(model_input)
+
+    @torch.inference_mode()
+    def predict(self, frame_bgr: np.ndarray) -> np.ndarray:
+        """HxW float32 depth (metres) for one BGR uint8 frame."""
+        if not isinstance(frame_bgr, np.ndarray) or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.size == 0:
+            raise ModelInputError(f"expected a BGR HxWx3 frame, got {getattr(frame_bgr, 'shape', type(frame_bgr))}")
+        if frame_bgr.dtype != np.uint8:
+            raise ModelInputError(f"expected a uint8 frame, got {frame_bgr.dtype}")
+        depth = predict_depth(self.net, frame_to_tensor(frame_bgr).to(self.device), resize_to_multiple=True)
+        return depth[0, 0].cpu().numpy()
+
+
+def load_deploy_model(path: str | Path, *, provider: str = "cpu", threads: int | None = None,
+                      precision: str | None = None):
+    """`OnnxDepthModel` for ``.onnx`` files, `TorchDepthModel` for depthnet checkpoints.
+
+    ``precision`` applies to checkpoints only (fp32 | bf16, default fp32); an ONNX model's
+    precision was fixed at export. ``provider``: cpu | cuda | tensorrt for ONNX, cpu | cuda for
+    checkpoints.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".onnx":
+        if precision not in (None, "fp32") and precision != "":
+            raise ValueError(f"{path}: --precision {precision} applies to PyTorch checkpoints; an ONNX model's "
+                             "precision is chosen at export (precisions=[fp16,int8_dynamic,...])")
+        return OnnxDepthModel(path, provider, threads=threads)
+    if provider not in ("cpu", "cuda"):
+        raise ValueError(f"{path}: provider {provider!r} is for ONNX models; a PyTorch checkpoint runs on cpu or cuda")
+    return TorchDepthModel(path, precision or "fp32", device=provider, threads=threads)
 
 
 # ----------------------------------------------------------------------------- checks

@@ -1,7 +1,8 @@
 """Ground-station runner: depth from an exported ONNX model on a frame stream, box read-outs.
 
 The drone streams 640x480 frames at ~30 Hz to a ground-station PC (papers/000 §1). Per frame
-the runner computes the depth with ONNX Runtime (`depthnet.export.OnnxDepthModel`), and for
+the runner computes the depth with ONNX Runtime (`depthnet.export.OnnxDepthModel`) or with
+PyTorch from a checkpoint (`depthnet.export.TorchDepthModel`, e.g. in bf16), and for
 each detected box the corrected 17-point distance (papers/000 §2.3-2.4), the horizontal
 distance D_xy = D cos(pitch + mount offset) and the bearing atan2(W/2 - x_obj, f); optionally
 the metric scale from the camera height (papers/002). It writes one JSON line per frame, an
@@ -48,7 +49,7 @@ from depthnet.distance import (
     clip_box,
     horizontal_distance,
 )
-from depthnet.export import ModelInputError, OnnxDepthModel
+from depthnet.export import ModelInputError, OnnxDepthModel, TorchDepthModel
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 DEFAULT_FPS = 30.0  # the drone camera (papers/000, papers/002)
@@ -457,7 +458,7 @@ class VideoSink:
             self.writer.release()
 
 
-def resolve_correction(model: OnnxDepthModel, correction) -> tuple[Any, str]:
+def resolve_correction(model: OnnxDepthModel | TorchDepthModel, correction) -> tuple[Any, str]:
     """The correction to apply on the host, never a second time on top of an embedded one.
 
     Returns ``(correction or None, description)``. A --calibration equal to the embedded one
@@ -482,7 +483,7 @@ def resolve_correction(model: OnnxDepthModel, correction) -> tuple[Any, str]:
 
 
 def run(
-    model: OnnxDepthModel,
+    model: OnnxDepthModel | TorchDepthModel,
     source: FrameSource,
     *,
     boxes: BoxIndex | None = None,

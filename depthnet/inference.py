@@ -73,6 +73,41 @@ def frame_to_tensor(frame_bgr: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(rgb).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
 
 
+#: Precisions of the PyTorch inference path (`prepare_inference_model`).
+INFERENCE_PRECISIONS = ("fp32", "bf16")
+
+
+def prepare_inference_model(
+    model: nn.Module, precision: str = "fp32", *, channels_last: bool | None = None, device=None
+) -> nn.Module:
+    """The network in eval mode, cast for inference (in place, like ``nn.Module.to``).
+
+    ``precision="bf16"``: weights and activations in bfloat16; on CPUs with AMX or
+    AVX-512-BF16, oneDNN then runs the convolutions and matmuls several times faster than fp32
+    (docs/deployment.md section 4: depthnet_b4 at 480x640 2.6x faster than fp32 eager, 0.2 %
+    abs rel vs fp32). `predict_depth` casts the input to the weights' dtype and returns float32.
+    ``channels_last`` (default: on for bf16) stores the convolution weights NHWC, the layout
+    oneDNN's fast bf16 kernels use.
+    """
+    if precision not in INFERENCE_PRECISIONS:
+        raise ValueError(f"unknown inference precision {precision!r}; expected one of {INFERENCE_PRECISIONS}")
+    model = model.eval()
+    if device is not None:
+        model = model.to(device)
+    if precision == "bf16":
+        model = model.to(torch.bfloat16)
+    if channels_last is None:
+        channels_last = precision == "bf16"
+    if channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    return model
+
+
+def _parameter_dtype(model: nn.Module) -> torch.dtype | None:
+    p = next(model.parameters(), None)
+    return None if p is None else p.dtype
+
+
 def fit_size(height: int, width: int, multiple: int = SIZE_MULTIPLE) -> tuple[int, int]:
     """Nearest sizes that are multiples of `multiple` (at least one multiple)."""
     return max(multiple, round(height / multiple) * multiple), max(multiple, round(width / multiple) * multiple)
@@ -108,9 +143,12 @@ def predict_depth(
                 "enable resize_to_multiple (evaluate.py: resize_to_multiple=true) or crop the input"
             )
         x = F.interpolate(x, size=fit_size(h, w), mode="bilinear", align_corners=False)
-    pred = model(x)
+    dtype = _parameter_dtype(model)
+    if dtype is not None and dtype.is_floating_point and dtype != x.dtype:
+        x = x.to(dtype)  # a bf16 network (prepare_inference_model) gets a bf16 input ...
+    pred = model(x).float()  # ... and every caller a float32 depth
     if flip_tta:
-        pred = 0.5 * (pred + model(x.flip(-1)).flip(-1))
+        pred = 0.5 * (pred + model(x.flip(-1)).flip(-1).float())
     target = output_size if output_size is not None else (h, w)
     if tuple(pred.shape[-2:]) != tuple(target):
         pred = F.interpolate(pred, size=tuple(target), mode="bilinear", align_corners=False)

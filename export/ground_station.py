@@ -3,6 +3,10 @@
     python export/ground_station.py --model model.onnx --source SRC [--boxes boxes.jsonl]
         [--calibration calib.yaml] [--pitch DEG] [--mount-offset DEG] [--focal PX]
         [--camera-height M] [--out out.jsonl] [--video out.mp4] [--max-frames N]
+    python export/ground_station.py --model RUN/checkpoints/best.pt --precision bf16 --source SRC ...
+
+``--model`` may also be a depthnet checkpoint, run by PyTorch through the same inference path
+(``--precision bf16``: the fastest reduced-precision path on CPUs with AMX, docs/deployment.md).
 
 SRC: a video file, an image folder, a camera index (0), a stream URL, or ``synthetic``
 (procedural rooms with their boxes: runs with nothing downloaded). Schemas of the boxes file
@@ -28,7 +32,10 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python export/ground_station.py", description=__doc__.split("\n")[0])
-    p.add_argument("--model", required=True, help="ONNX model written by export/onnx_export.py (fp32, fp16 or int8)")
+    p.add_argument("--model", required=True,
+                   help="ONNX model written by export/onnx_export.py (fp32, fp16 or int8), or a depthnet checkpoint (.pt) run by PyTorch")
+    p.add_argument("--precision", default=None, choices=["fp32", "bf16"],
+                   help="checkpoints only: PyTorch inference precision (bf16: channels_last, fastest on CPUs with AMX/AVX-512-BF16; default fp32)")
     p.add_argument("--source", required=True, help="video file | image folder | camera index | stream URL | synthetic")
     p.add_argument("--boxes", help="detections, JSON lines {\"frame\"|\"timestamp\", \"boxes\": [{x1,y1,x2,y2,label,score}]}")
     p.add_argument("--box-tolerance", type=float, default=None, help="seconds for matching 'timestamp' lines (default: half a frame period)")
@@ -45,8 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=None, help="nominal source frame rate (default: the video's, else 30)")
     p.add_argument("--synthetic-size", type=parse_size, default=(480, 640), help="HxW of synthetic frames (default 480x640)")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic sequence")
-    p.add_argument("--provider", default="cpu", choices=["cpu", "cuda", "tensorrt"], help="ONNX Runtime execution provider")
-    p.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads (default: physical cores)")
+    p.add_argument("--provider", default="cpu", choices=["cpu", "cuda", "tensorrt"], help="ONNX Runtime execution provider (checkpoints: the torch device, cpu or cuda)")
+    p.add_argument("--threads", type=int, default=None, help="intra-op threads of ONNX Runtime or PyTorch (default: physical cores)")
     p.add_argument("--log-every", type=int, default=10, help="console FPS line every N processed frames (0: off)")
     return p
 
@@ -54,11 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     from depthnet.calibration import LinearCorrection
-    from depthnet.export import ModelInputError, OnnxDepthModel, ProviderUnavailableError
+    from depthnet.export import ModelInputError, ProviderUnavailableError, load_deploy_model
     from depthnet.ground_station import BoxesFileError, BoxIndex, RunnerOptions, SourceError, open_source, run
 
     try:
-        model = OnnxDepthModel(args.model, args.provider, threads=args.threads)
+        model = load_deploy_model(args.model, provider=args.provider, threads=args.threads, precision=args.precision)
         correction = LinearCorrection.from_yaml(args.calibration) if args.calibration else None
         source = open_source(args.source, fps=args.fps, max_frames=args.max_frames, synthetic_size=args.synthetic_size, seed=args.seed)
         boxes = None

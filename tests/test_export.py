@@ -27,6 +27,7 @@ from depthnet.export import (
     ProviderUnavailableError,
     _round_to_multiple,
     config_sha256,
+    export_onnx,
     format_precision_table,
     make_session,
     read_metadata,
@@ -218,3 +219,40 @@ def test_unavailable_provider_is_a_clear_error(fp32_export):
         make_session(out, "cuda")
     with pytest.raises(ValueError, match="provider must be one of"):
         make_session(out, "npu")
+
+
+def test_torch_depth_model_is_the_shared_inference_path(tmp_path):
+    from depthnet.export import TorchDepthModel, load_deploy_model
+
+    torch.manual_seed(0)
+    net = build_model("depthnet_b0").eval()
+    ckpt = save_checkpoint(tmp_path / "m.pt", model_checkpoint(net))
+    frame = (np.random.default_rng(0).random((70, 100, 3)) * 255).astype(np.uint8)  # not multiples of 32
+
+    fp32 = load_deploy_model(ckpt)
+    assert isinstance(fp32, TorchDepthModel) and fp32.meta.model_name == "depthnet_b0" and fp32.meta.precision == "fp32"
+    assert fp32.meta.correction is None and fp32.providers == ["PyTorch cpu fp32"]
+    depth = fp32.predict(frame)
+    expected = predict_depth(net, frame_to_tensor(frame), resize_to_multiple=True)[0, 0].numpy()
+    assert depth.shape == (70, 100) and depth.dtype == np.float32
+    np.testing.assert_array_equal(depth, expected)
+
+    bf16 = TorchDepthModel(net, "bf16")
+    assert next(net.parameters()).dtype == torch.float32  # the caller's network is not cast
+    got = bf16.predict(frame)
+    rel = float(np.mean(np.abs(got - expected) / expected))
+    assert got.dtype == np.float32 and 0 < rel < 0.01
+    x, size = bf16.prepare(frame)
+    assert size == fit_size(70, 100) and x.dtype == torch.bfloat16 and bf16.run(x).shape == (1, 1, *size)
+
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        load_deploy_model(tmp_path / "missing.pt")
+    with pytest.raises(ValueError, match="unknown precision"):
+        TorchDepthModel(net, "int8")
+    with pytest.raises(ValueError, match="is for ONNX models"):
+        load_deploy_model(ckpt, provider="tensorrt")
+    onnx_path = tmp_path / "m.onnx"
+    export_onnx(net, onnx_path)
+    assert isinstance(load_deploy_model(onnx_path), OnnxDepthModel)
+    with pytest.raises(ValueError, match="precision is chosen at export"):
+        load_deploy_model(onnx_path, precision="bf16")

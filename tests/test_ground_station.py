@@ -320,3 +320,20 @@ def test_runner_on_stream_url_ends_cleanly_when_the_stream_is_lost(models, tmp_p
     summary = json.loads(summary_path.read_text())
     assert summary["frames_processed"] == 6
     assert summary["end_reason"].startswith("stream lost")
+
+
+def test_runner_on_a_checkpoint_in_bf16(tmp_path):
+    from depthnet.checkpoint import model_checkpoint, save_checkpoint
+
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "m.pt", model_checkpoint(build_model("depthnet_b0")))
+    out, summary_path = tmp_path / "out.jsonl", tmp_path / "s.json"
+    rc = cli_main(["--model", str(ckpt), "--precision", "bf16", "--source", "synthetic", "--synthetic-size", "64x96",
+                   "--max-frames", "2", "--out", str(out), "--summary", str(summary_path)])
+    assert rc == 0
+    lines = read_jsonl(out)
+    check_schema(lines)
+    assert len(lines) == 2 and sum(len(line["boxes"]) for line in lines) > 0
+    summary = json.loads(summary_path.read_text())
+    assert summary["frames_processed"] == 2 and "bf16" in summary["model"] and "PyTorch" in " ".join(summary["providers"])
+    assert cli_main(["--model", str(ckpt), "--provider", "tensorrt", "--source", "synthetic", "--max-frames", "1"]) == 2

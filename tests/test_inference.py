@@ -60,3 +60,26 @@ def test_bad_inputs():
         frame_to_tensor(None)
     pred, bad = sanitize_prediction(torch.tensor([1.0, float("nan"), float("inf")]), 1e-3, 10.0)
     assert bad == 2 and pred.tolist() == pytest.approx([1.0, 1e-3, 10.0])
+
+
+def test_bf16_inference_path_returns_float32_close_to_fp32():
+    from depthnet.data.synthetic import render_scene
+    from depthnet.inference import prepare_inference_model
+
+    torch.manual_seed(0)
+    fp32 = build_model("depthnet_b0").eval()
+    bf16 = build_model("depthnet_b0")
+    bf16.load_state_dict(fp32.state_dict())
+    bf16 = prepare_inference_model(bf16, "bf16")
+    assert next(bf16.parameters()).dtype == torch.bfloat16
+    conv = bf16.encoder.patch_embed1.proj.weight
+    assert conv.is_contiguous(memory_format=torch.channels_last)
+    images = torch.stack([torch.from_numpy(render_scene(i, 64, 96)[0]).permute(2, 0, 1).float() / 255 for i in range(2)])
+    a = predict_depth(fp32, images)
+    b = predict_depth(bf16, images, flip_tta=True)
+    c = predict_depth(bf16, images)
+    assert b.dtype == torch.float32 and c.dtype == torch.float32 and c.shape == a.shape
+    rel = ((c - a).abs() / a).mean().item()
+    assert 0 < rel < 0.01  # bf16 differs from fp32 (it really ran in bf16), by less than 1 %
+    with pytest.raises(ValueError, match="unknown inference precision"):
+        prepare_inference_model(fp32, "fp8")
