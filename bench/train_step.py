@@ -40,8 +40,9 @@ def peak_rss_mib() -> float:
 
 def measure(model_name: str, mode: str, batch: int, crop: tuple[int, int], steps: int, warmup: int, device: str) -> dict:
     """Run in the child process: time `steps` training steps after `warmup` ones."""
+    from types import SimpleNamespace
+
     import torch
-    from omegaconf import OmegaConf
 
     from depthnet.inference import model_input
     from depthnet.losses import SILogLoss
@@ -53,8 +54,8 @@ def measure(model_name: str, mode: str, batch: int, crop: tuple[int, int], steps
     dev = torch.device(device)
     net = build_model(model_name).to(dev).train()
     net.set_grad_checkpointing(spec["grad_checkpointing"])
-    optim = build_optimizer(net, OmegaConf.create(dict(name="adamw", lr=1e-4, weight_decay=1e-2, betas=[0.9, 0.999],
-                                                       eps=1e-8, encoder_lr_mult=1.0)))
+    optim = build_optimizer(net, SimpleNamespace(name="adamw", lr=1e-4, weight_decay=1e-2, betas=(0.9, 0.999),
+                                                 eps=1e-8, encoder_lr_mult=1.0))  # no omegaconf: runs on a bare GPU image
     loss_fn = SILogLoss.from_preset("paper")
     h, w = crop
     images = torch.rand(batch, 3, h, w, device=dev)
