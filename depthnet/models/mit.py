@@ -151,18 +151,32 @@ class EfficientSelfAttention(nn.Module):
 
 
 class DWConv(nn.Module):
-    """Depthwise 3x3 convolution on a token sequence (the "Mix" in Mix-FFN)."""
+    """Depthwise 3x3 convolution on a token sequence (the "Mix" in Mix-FFN).
+
+    The (B, H*W, C) tokens are handed to the convolution as a (B, C, H, W) *view* with
+    channels-last strides, and its channels-last output is read back as tokens the same way:
+    no copy in either direction (the plain transpose + reshape copies the ratio*C-channel
+    hidden map twice per block; 12 % of depthnet_b4's eager fp32 forward at 480x640).
+    """
 
     def __init__(self, dim: int) -> None:
         super().__init__()
         self.dwconv = nn.Conv2d(dim, dim, kernel_size=3, stride=1, padding=1, groups=dim)
 
     def forward(self, x: Tensor, height: int, width: int) -> Tensor:
-        return self.dwconv(_tokens_to_map(x, height, width)).flatten(2).transpose(1, 2)
+        nhwc = x.reshape(x.shape[0], height, width, x.shape[2])
+        return self.dwconv(nhwc.permute(0, 3, 1, 2)).flatten(2).transpose(1, 2)
 
 
 class MixFFN(nn.Module):
-    """fc1 (C -> ratio*C), depthwise 3x3 conv, GELU, fc2 (ratio*C -> C)."""
+    """fc1 (C -> ratio*C), depthwise 3x3 conv, GELU, fc2 (ratio*C -> C).
+
+    Under ONNX export the same parameters are evaluated as 1x1 convolutions on a (B, C, H, W)
+    map instead: ONNX has no strides, so every layout change is a Transpose copy, and this way
+    the two transposes per block move C channels instead of ratio*C (ONNX Runtime fp32,
+    depthnet_b4 at 480x640: 12 % faster, docs/deployment.md section 4). Same maths either way
+    (tests/test_export.py checks the parity).
+    """
 
     def __init__(self, dim: int, hidden_dim: int) -> None:
         super().__init__()
@@ -172,6 +186,11 @@ class MixFFN(nn.Module):
         self.fc2 = nn.Linear(hidden_dim, dim)
 
     def forward(self, x: Tensor, height: int, width: int) -> Tensor:
+        if torch.onnx.is_in_onnx_export():
+            y = F.conv2d(_tokens_to_map(x, height, width), self.fc1.weight[:, :, None, None], self.fc1.bias)
+            y = self.act(self.dwconv.dwconv(y))
+            y = F.conv2d(y, self.fc2.weight[:, :, None, None], self.fc2.bias)
+            return y.flatten(2).transpose(1, 2)
         return self.fc2(self.act(self.dwconv(self.fc1(x), height, width)))
 
 
