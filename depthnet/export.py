@@ -642,7 +642,7 @@ def load_deploy_model(path: str | Path, *, provider: str = "cpu", threads: int |
     """
     path = Path(path)
     if path.suffix.lower() == ".onnx":
-        if precision not in (None, "fp32") and precision != "":
+        if precision not in (None, "", "fp32"):
             raise ValueError(f"{path}: --precision {precision} applies to PyTorch checkpoints; an ONNX model's "
                              "precision is chosen at export (precisions=[fp16,int8_dynamic,...])")
         return OnnxDepthModel(path, provider, threads=threads)
