@@ -71,6 +71,8 @@ def main(argv=None) -> int:
         torch.manual_seed(0)
         net = build_model(model_name).eval()
         for precision in args.precisions:
+            if device.type == "cuda":
+                torch.cuda.reset_peak_memory_stats(device)
             tm = TorchDepthModel(net, precision, device=str(device))
             x, _ = tm.prepare(frame)
             net_ms = timed(lambda: tm.run(x), args.runs, args.warmup, device)
