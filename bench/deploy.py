@@ -35,8 +35,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.nn.attention import SDPBackend, sdpa_kernel
-from torch.utils.flop_counter import FlopCounterMode
 
 from depthnet.export import (
     OnnxDepthModel,
@@ -50,7 +48,7 @@ from depthnet.export import (
     sample_frames,
 )
 from depthnet.inference import frame_to_tensor, model_input
-from depthnet.models import build_model, count_parameters
+from depthnet.models import build_model, count_flops, count_parameters
 
 def physical_cores() -> int:
     """Distinct (package, core) pairs from sysfs; os.cpu_count() if that is not readable."""
@@ -87,13 +85,6 @@ def peak_matmul_flops(n: int = 2048, reps: int = 5) -> float:
         best = max(best, 2 * n**3 / (time.perf_counter() - t0))
     return best
 
-
-def count_flops(fn) -> int:
-    """FLOPs of one call, with the math attention kernel: FlopCounterMode does not see inside
-    the fused CPU SDPA kernel (MiT-B4 attention is ~23 GFLOP at 480x640)."""
-    with sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter:
-        fn()
-    return int(counter.get_total_flops())
 
 
 def time_interleaved(paths: dict, runs: int, warmup: int) -> dict[str, list[float]]:
@@ -192,8 +183,7 @@ def main(argv=None) -> int:
     for name, net in eager.items():
         # each network gets its own normalisation (glpdepth: [0, 1] RGB); GLPN: the ImageNet-normalised x
         xin = model_input(frame_to_tensor(frame), net) if hasattr(net, "config") and hasattr(net.config, "input_mean") else x
-        with torch.inference_mode():
-            flops[name] = count_flops(lambda: net(xin))
+        flops[name] = count_flops(net, xin)
 
         def run_eager(net=net, xin=xin):
             with torch.inference_mode():

@@ -15,19 +15,9 @@ import statistics
 import time
 
 import torch
-from torch.nn.attention import SDPBackend, sdpa_kernel
-from torch.utils.flop_counter import FlopCounterMode
 
-from depthnet.models import build_model, count_parameters
+from depthnet.models import build_model, count_flops, count_parameters
 from depthnet.models.reference import glpn_b4
-
-
-def flops(model, x) -> int:
-    """FLOPs with the math attention kernel: FlopCounterMode does not see inside the fused CPU
-    SDPA kernel, which would drop the attention matmuls (~23 GFLOPs of MiT-B4 at 480x640)."""
-    with torch.no_grad(), sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter:
-        model(x)
-    return counter.get_total_flops()
 
 
 def latency(model, x, runs: int, warmup: int) -> list[float]:
@@ -67,7 +57,7 @@ def main() -> None:
             continue
         model = model.to(args.device).eval()
         t = latency(model, x, args.runs, args.warmup)
-        rows.append(dict(name=name, params=count_parameters(model), flops=flops(model, x), median=statistics.median(t), times=t))
+        rows.append(dict(name=name, params=count_parameters(model), flops=count_flops(model, x), median=statistics.median(t), times=t))
         print(f"{name}: median {rows[-1]['median'] * 1e3:.0f} ms over {args.runs} runs", flush=True)
     ref = next((r for r in rows if r["name"] == "glpn_b4"), None) or next((r for r in rows if r["name"] == "glpdepth_b4"), rows[0])
     print(f"\nforward, batch 1, {args.height}x{args.width}, fp32, {args.device}, torch {torch.__version__}, "

@@ -47,7 +47,7 @@ from depthnet.inference import (
     FramePreprocess,
     fit_size,
     frame_to_tensor,
-    model_input,
+    network_input,
     normalize,
     predict_depth,
     prepare_inference_model,
@@ -524,10 +524,7 @@ class OnnxDepthModel:
         """The model input for one frame (and the size it was resized to)."""
         import cv2
 
-        if not isinstance(frame_bgr, np.ndarray) or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.size == 0:
-            raise ModelInputError(f"expected a BGR HxWx3 frame, got {getattr(frame_bgr, 'shape', type(frame_bgr))}")
-        if frame_bgr.dtype != np.uint8:
-            raise ModelInputError(f"expected a uint8 frame, got {frame_bgr.dtype}")
+        check_frame(frame_bgr)
         h, w = frame_bgr.shape[:2]
         size = self.model_size(h, w)
         if self.meta.embedded_preprocessing:
@@ -564,6 +561,14 @@ class OnnxDepthModel:
         return depth
 
 
+def check_frame(frame_bgr) -> None:
+    """The deployment input contract: one uint8 BGR HxWx3 frame (else `ModelInputError`)."""
+    if not isinstance(frame_bgr, np.ndarray) or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.size == 0:
+        raise ModelInputError(f"expected a BGR HxWx3 frame, got {getattr(frame_bgr, 'shape', type(frame_bgr))}")
+    if frame_bgr.dtype != np.uint8:
+        raise ModelInputError(f"expected a uint8 frame, got {frame_bgr.dtype}")
+
+
 class TorchDepthModel:
     """A depthnet checkpoint run by PyTorch, with the interface of `OnnxDepthModel`
     (``meta``, ``path``, ``providers``, ``prepare``, ``run``, ``predict``), so the ground station
@@ -595,9 +600,9 @@ class TorchDepthModel:
             net, _ = load_model(self.path)
         if not hasattr(net, "config") or not hasattr(net.config, "to_dict"):
             raise ModelInputError(f"{self.path}: not a depthnet network (no model config)")
-        self.net = prepare_inference_model(net, precision, channels_last=channels_last, device=device)
+        self.channels_last = precision == "bf16" if channels_last is None else bool(channels_last)
+        self.net = prepare_inference_model(net, precision, channels_last=self.channels_last, device=device)
         self.device = torch.device(device)
-        self.channels_last = bool(channels_last if channels_last is not None else precision == "bf16")
         self.meta = DeployMetadata.create(
             net.config.to_dict(), embed_preprocessing=False, resize_to_multiple=True, exporter="pytorch (no export)",
             opset=0, precision=precision, checkpoint=str(self.path),
@@ -606,15 +611,10 @@ class TorchDepthModel:
         self.providers = [f"PyTorch {self.device.type} {precision}{layout}"]
 
     def prepare(self, frame_bgr: np.ndarray) -> tuple[torch.Tensor, tuple[int, int]]:
-        """The normalised (1, 3, H, W) network input for one frame, at a multiple-of-32 size."""
-        if not isinstance(frame_bgr, np.ndarray) or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.size == 0:
-            raise ModelInputError(f"expected a BGR HxWx3 frame, got {getattr(frame_bgr, 'shape', type(frame_bgr))}")
-        h, w = frame_bgr.shape[:2]
-        size = fit_size(h, w)
-        x = model_input(frame_to_tensor(frame_bgr).to(self.device), self.net)
-        if size != (h, w):
-            x = F.interpolate(x, size=size, mode="bilinear", align_corners=False)
-        return x.to(next(self.net.parameters()).dtype), size
+        """The network input for one frame (`depthnet.inference.network_input`) and its size."""
+        check_frame(frame_bgr)
+        x = network_input(frame_to_tensor(frame_bgr).to(self.device), self.net, resize_to_multiple=True)
+        return x, tuple(x.shape[-2:])
 
     @torch.inference_mode()
     def run(self, model_input: torch.Tensor) -> torch.Tensor:
@@ -624,10 +624,7 @@ class TorchDepthModel:
     @torch.inference_mode()
     def predict(self, frame_bgr: np.ndarray) -> np.ndarray:
         """HxW float32 depth (metres) for one BGR uint8 frame."""
-        if not isinstance(frame_bgr, np.ndarray) or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.size == 0:
-            raise ModelInputError(f"expected a BGR HxWx3 frame, got {getattr(frame_bgr, 'shape', type(frame_bgr))}")
-        if frame_bgr.dtype != np.uint8:
-            raise ModelInputError(f"expected a uint8 frame, got {frame_bgr.dtype}")
+        check_frame(frame_bgr)
         depth = predict_depth(self.net, frame_to_tensor(frame_bgr).to(self.device), resize_to_multiple=True)
         return depth[0, 0].cpu().numpy()
 
@@ -826,9 +823,10 @@ def quantize_int8(
     ConvInteger); no calibration. ``mode="static"``: QDQ format, uint8 activations with ranges
     from ``calibration_inputs`` (MinMax: the calibrator keeps per-tensor min/max only), int8 weights
     (per channel). ``op_types``: which ops to quantise (default MatMul only: with trained
-    weights, int8 convolutions cost depthnet_b4 3-11 % abs rel vs fp32 - the SimpleGate decoder
-    multiplies two quantised conv outputs - and ConvInteger is slow on CPU; docs/deployment.md
-    section 4); LayerNorm, Softmax, GELU, Resize and the head stay fp32 either way. The metadata is copied with ``precision=int8_<mode>``.
+    weights, int8 convolutions cost depthnet_b4 3.4-13.5 % abs rel vs fp32 - the SimpleGate
+    decoder multiplies two quantised conv outputs - and ConvInteger is slow on CPU;
+    docs/deployment.md section 4); LayerNorm, Softmax, GELU, Resize and the head stay fp32
+    either way. The metadata is copied with ``precision=int8_<mode>``.
     """
     import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_dynamic, quantize_static

@@ -84,8 +84,8 @@ def prepare_inference_model(
 
     ``precision="bf16"``: weights and activations in bfloat16; on CPUs with AMX or
     AVX-512-BF16, oneDNN then runs the convolutions and matmuls several times faster than fp32
-    (docs/deployment.md section 4: depthnet_b4 at 480x640 2.6x faster than fp32 eager, 0.2 %
-    abs rel vs fp32). `predict_depth` casts the input to the weights' dtype and returns float32.
+    (docs/deployment.md section 4: depthnet_b4 at 480x640 2.5-2.9x faster than fp32 eager, 0.28 %
+    abs rel vs ONNX Runtime fp32). `predict_depth` casts the input to the weights' dtype and returns float32.
     ``channels_last`` (default: on for bf16) stores the convolution weights NHWC, the layout
     oneDNN's fast bf16 kernels use.
     """
@@ -103,9 +103,25 @@ def prepare_inference_model(
     return model
 
 
-def _parameter_dtype(model: nn.Module) -> torch.dtype | None:
+def network_input(images01: torch.Tensor, model: nn.Module, *, resize_to_multiple: bool = False) -> torch.Tensor:
+    """What `predict_depth` feeds the network for a [0, 1] RGB batch (B, 3, H, W): normalised
+    with the model's statistics, resized to multiples of 32 (``resize_to_multiple``; otherwise
+    such sizes are refused with a clear error) and cast to the weights' dtype (bf16 networks)."""
+    if images01.dim() != 4 or images01.shape[1] != 3:
+        raise ValueError(f"expected a (B, 3, H, W) image batch, got shape {tuple(images01.shape)}")
+    h, w = images01.shape[-2:]
+    x = model_input(images01, model)
+    if h % SIZE_MULTIPLE or w % SIZE_MULTIPLE:
+        if not resize_to_multiple:
+            raise ValueError(
+                f"input size {h}x{w} is not a multiple of {SIZE_MULTIPLE}; "
+                "enable resize_to_multiple (evaluate.py: resize_to_multiple=true) or crop the input"
+            )
+        x = F.interpolate(x, size=fit_size(h, w), mode="bilinear", align_corners=False)
     p = next(model.parameters(), None)
-    return None if p is None else p.dtype
+    if p is not None and p.dtype.is_floating_point and p.dtype != x.dtype:
+        x = x.to(p.dtype)
+    return x
 
 
 def fit_size(height: int, width: int, multiple: int = SIZE_MULTIPLE) -> tuple[int, int]:
@@ -132,21 +148,9 @@ def predict_depth(
     output_size: resize the prediction to this (H, W) (e.g. the ground-truth size).
     correction: optional `LinearCorrection` (papers/000 eq. 3) applied to the prediction.
     """
-    if images01.dim() != 4 or images01.shape[1] != 3:
-        raise ValueError(f"expected a (B, 3, H, W) image batch, got shape {tuple(images01.shape)}")
     h, w = images01.shape[-2:]
-    x = model_input(images01, model)
-    if h % SIZE_MULTIPLE or w % SIZE_MULTIPLE:
-        if not resize_to_multiple:
-            raise ValueError(
-                f"input size {h}x{w} is not a multiple of {SIZE_MULTIPLE}; "
-                "enable resize_to_multiple (evaluate.py: resize_to_multiple=true) or crop the input"
-            )
-        x = F.interpolate(x, size=fit_size(h, w), mode="bilinear", align_corners=False)
-    dtype = _parameter_dtype(model)
-    if dtype is not None and dtype.is_floating_point and dtype != x.dtype:
-        x = x.to(dtype)  # a bf16 network (prepare_inference_model) gets a bf16 input ...
-    pred = model(x).float()  # ... and every caller a float32 depth
+    x = network_input(images01, model, resize_to_multiple=resize_to_multiple)
+    pred = model(x).float()  # a bf16 network (prepare_inference_model) too: float32 depth for every caller
     if flip_tta:
         pred = 0.5 * (pred + model(x.flip(-1)).flip(-1).float())
     target = output_size if output_size is not None else (h, w)

@@ -75,7 +75,7 @@ def valid_mask(gt: np.ndarray, *, min_depth: float, max_depth: float, crop: str 
     """``min_depth < gt < max_depth`` (finite) inside the crop."""
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(gt) & (gt > min_depth) & (gt < max_depth)
-    return valid & crop_mask(crop, *gt.shape)
+    return valid if crop is None else valid & crop_mask(crop, *gt.shape)
 
 
 def compute_depth_metrics(

@@ -38,7 +38,7 @@ def _colormap(name: str) -> int:
 def _apply_fixed_range(values: np.ndarray, vmax: float, cmap: str, invalid: np.ndarray, invalid_color) -> np.ndarray:
     if not vmax > 0:
         raise ValueError(f"the colour range maximum must be > 0, got {vmax}")
-    # float32, in place after the one copy nan_to_num makes (this runs per ground-station frame)
+    # one float32 copy (astype), then in place: this runs for every ground-station video frame
     scaled = np.nan_to_num(values.astype(np.float32), nan=0.0, posinf=vmax, neginf=0.0, copy=False)
     scaled *= np.float32(255.0 / vmax)
     np.clip(scaled, 0.0, 255.0, out=scaled)

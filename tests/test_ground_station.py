@@ -77,6 +77,15 @@ def check_schema(lines: list[dict]) -> None:
                 assert b[key] is None or math.isfinite(b[key])
 
 
+def write_video(path: Path, n: int, fps: float) -> Path:
+    """An MJPG .avi of `n` synthetic HxW frames."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (W, H))
+    for f in frames(n):
+        writer.write(f)
+    writer.release()
+    return path
+
+
 def write_boxes(path: Path, lines: list) -> Path:
     path.write_text("\n".join(line if isinstance(line, str) else json.dumps(line) for line in lines) + "\n")
     return path
@@ -84,11 +93,7 @@ def write_boxes(path: Path, lines: list) -> Path:
 
 def test_runner_on_video_file(models, tmp_path):
     plain, _ = models
-    video = tmp_path / "in.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (W, H))
-    for f in frames(4):
-        writer.write(f)
-    writer.release()
+    video = write_video(tmp_path / "in.avi", 4, fps=30)
     boxes = write_boxes(tmp_path / "boxes.jsonl", [
         {"frame": 1, "boxes": [{"x1": 10, "y1": 10, "x2": 50, "y2": 60, "label": "person", "score": 0.9}]},
         {"timestamp": 3 / 30, "boxes": [{"x1": 40, "y1": 5, "x2": 90, "y2": 40, "label": "person", "score": 0.8}]},
@@ -197,11 +202,7 @@ def test_inference_error_on_one_frame_does_not_stop_the_runner(models):
 
 
 def test_video_capture_end_of_file(tmp_path):
-    video = tmp_path / "v.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
-    for f in frames(2):
-        writer.write(f)
-    writer.release()
+    video = write_video(tmp_path / "v.avi", 2, fps=10)
     src = CaptureSource(str(video))
     got = list(src)
     assert [f.image is not None for f in got] == [True, True] and src.end_reason == "end of video" and src.fps == 10
@@ -289,11 +290,7 @@ def http_video(tmp_path):
     import http.server
     import threading
 
-    video = tmp_path / "clip.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
-    for f in frames(6):
-        writer.write(f)
-    writer.release()
+    write_video(tmp_path / "clip.avi", 6, fps=10)
 
     class Quiet(http.server.SimpleHTTPRequestHandler):
         def log_message(self, *args):

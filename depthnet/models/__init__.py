@@ -11,6 +11,8 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from depthnet.models.config import ARCHS, ENCODERS, IMAGENET_MEAN, IMAGENET_STD, ModelConfig
 from depthnet.models.network import DepthNetwork
 
@@ -22,6 +24,7 @@ __all__ = [
     "model_config_for",
     "list_models",
     "count_parameters",
+    "count_flops",
 ]
 
 #: Per-architecture defaults. GLPDepth feeds [0, 1] RGB without ImageNet normalisation
@@ -73,3 +76,15 @@ def build_model(name: str, pretrained: str | Path | None = None, **overrides: An
 
 def count_parameters(model) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+def count_flops(model, x) -> int:
+    """FLOPs of ``model(x)`` (torch.utils.flop_counter), with the math attention kernel: the
+    counter does not see inside the fused CPU SDPA kernel, which would drop the attention
+    matmuls (~23 GFLOPs of MiT-B4 at 480x640)."""
+    from torch.nn.attention import SDPBackend, sdpa_kernel
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with torch.no_grad(), sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter:
+        model(x)
+    return int(counter.get_total_flops())

@@ -156,7 +156,7 @@ class DWConv(nn.Module):
     The (B, H*W, C) tokens are handed to the convolution as a (B, C, H, W) *view* with
     channels-last strides, and its channels-last output is read back as tokens the same way:
     no copy in either direction (the plain transpose + reshape copies the ratio*C-channel
-    hidden map twice per block; 12 % of depthnet_b4's eager fp32 forward at 480x640).
+    hidden map twice per block: depthnet_b4's eager fp32 forward at 480x640 is 12-14 % faster).
     """
 
     def __init__(self, dim: int) -> None:
