@@ -119,6 +119,7 @@ def test_resume_after_interruption_is_bit_identical(tmp_path, monkeypatch):
     resumed = load_checkpoint(tmp_path / "cut" / "checkpoints" / "last.pt")
     assert resumed["step"] == full["step"] == 6
     assert state_dicts_equal(resumed["model"], full["model"]) == []
+    assert len(resumed["optimizer"]["state"]) == len(full["optimizer"]["state"])
     for a, b in zip(resumed["optimizer"]["state"].values(), full["optimizer"]["state"].values()):
         assert torch.equal(a["exp_avg"], b["exp_avg"]) and torch.equal(a["exp_avg_sq"], b["exp_avg_sq"])
     assert resumed["scheduler"]["_last_lr"] == full["scheduler"]["_last_lr"]
@@ -187,14 +188,14 @@ def test_consecutive_nonfinite_losses_stop_without_touching_the_checkpoint(tmp_p
 def test_nan_weights_are_never_written(tmp_path, monkeypatch):
     real = loop.train_step
 
-    def poison_after_step_3(run, batches):
+    def poison_in_step_4(run, batches):
         out = real(run, batches)
-        if run.scheduler.last_epoch == 3:  # three updates done: corrupt the weights
-            with torch.no_grad():
+        if run.scheduler.last_epoch == 4:  # the 4th update counts, then its weights turn NaN:
+            with torch.no_grad():           # the step-4 saves (ckpt_every_steps=2, epoch end) must refuse
                 next(run.net.parameters()).fill_(float("nan"))
         return out
 
-    monkeypatch.setattr(loop, "train_step", poison_after_step_3)
+    monkeypatch.setattr(loop, "train_step", poison_in_step_4)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with pytest.raises(loop.NonFiniteLossError):
@@ -258,8 +259,26 @@ def test_grad_checkpointing_gives_identical_training(tmp_path):
 
 
 @pytest.mark.parametrize("precision", ["bf16", "fp16"])
-def test_mixed_precision_trains_with_fp32_loss(tmp_path, precision):
+def test_mixed_precision_trains_with_fp32_loss(tmp_path, monkeypatch, precision):
+    dtypes = []  # (prediction, loss) dtypes of every training step
+    real_build_loss = loop.build_loss
+
+    def recording_loss(cfg):
+        fn = real_build_loss(cfg)
+
+        class Recording(torch.nn.Module):
+            def forward(self, pred, gt):
+                out = fn(pred, gt)
+                dtypes.append((pred.dtype, out.dtype))
+                return out
+
+        return Recording()
+
+    monkeypatch.setattr(loop, "build_loss", recording_loss)
     summary = _train(tmp_path, *SHORT, f"trainer.precision={precision}")
+    half = torch.bfloat16 if precision == "bf16" else torch.float16
+    assert dtypes and any(p == half for p, _ in dtypes)  # the network really ran in reduced precision ...
+    assert all(loss == torch.float32 for _, loss in dtypes)  # ... and the loss was fp32
     assert summary["steps"] == 2 and summary["nonfinite_total"] == 0
     ckpt = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
     assert (ckpt["scaler"] is not None) == (precision == "fp16")

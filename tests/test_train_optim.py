@@ -121,6 +121,13 @@ def test_param_groups_exempt_norms_biases_and_1d(b0):
             assert g["lr_mult"] == (0.1 if names[id(p)].startswith("encoder.") else 1.0)
     assert seen == {id(p) for p in b0.parameters()}  # every parameter exactly once
     assert sum(len(g["params"]) for g in groups) == len(list(b0.parameters()))
+    # concrete names, independent of the rule above
+    decay = {names[id(p)]: g["weight_decay"] > 0 for g in groups for p in g["params"]}
+    for name in ("encoder.patch_embed1.proj.weight", "encoder.block1.0.attn.q.weight", "decoder.head.1.weight"):
+        assert decay[name], name
+    for name in ("encoder.patch_embed1.norm.weight", "encoder.patch_embed1.norm.bias",
+                 "encoder.block1.0.attn.q.bias", "decoder.head.1.bias"):
+        assert not decay[name], name
 
 
 def test_encoder_lr_multiplier_survives_the_schedule(b0):

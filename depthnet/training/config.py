@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from depthnet.metrics import METRIC_KEYS
@@ -13,6 +14,10 @@ from depthnet.models import list_models
 
 class ConfigError(ValueError):
     """An invalid training config value; the message names the field."""
+
+
+#: trainer.precision -> autocast dtype (None: fp32); fp16 also uses a GradScaler.
+PRECISIONS = {"32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 
 def micro_batch_size(cfg: DictConfig, world_size: int = 1) -> int:
@@ -58,7 +63,7 @@ def check_config(cfg: DictConfig, world_size: int = 1) -> None:
         )
     if t.num_workers < 0:
         raise ConfigError(f"trainer.num_workers must be >= 0, got {t.num_workers}")
-    if str(t.precision) not in ("32", "bf16", "fp16"):
+    if str(t.precision) not in PRECISIONS:
         raise ConfigError(f"trainer.precision must be 32, bf16 or fp16, got {t.precision!r}")
     if t.monitor not in METRIC_KEYS:
         raise ConfigError(f"trainer.monitor: unknown metric {t.monitor!r}; one of {METRIC_KEYS}")

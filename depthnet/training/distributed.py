@@ -61,34 +61,11 @@ def cleanup_distributed() -> None:
         dist.destroy_process_group()
 
 
-def barrier() -> None:
-    if dist.is_available() and dist.is_initialized():
-        dist.barrier()
-
-
-def all_reduce_mean(values: torch.Tensor) -> torch.Tensor:
-    """Mean over ranks (a copy; identity without a process group)."""
-    values = values.detach().clone()
-    if dist.is_available() and dist.is_initialized():
-        dist.all_reduce(values)
-        values /= dist.get_world_size()
-    return values
-
-
 def all_reduce_sum(values: torch.Tensor) -> torch.Tensor:
     values = values.detach().clone()
     if dist.is_available() and dist.is_initialized():
         dist.all_reduce(values)
     return values
-
-
-def broadcast_bool(flag: bool, device: torch.device) -> bool:
-    """Rank 0's `flag` on every rank (e.g. "stop now")."""
-    if not (dist.is_available() and dist.is_initialized()):
-        return flag
-    t = torch.tensor([1 if flag else 0], device=device)
-    dist.broadcast(t, src=0)
-    return bool(t.item())
 
 
 class StrideSampler(Sampler[int]):

@@ -38,7 +38,7 @@ from depthnet.losses import SILogLoss
 from depthnet.metrics import HIGHER_IS_BETTER, DepthMetricAccumulator, format_metrics
 from depthnet.models import build_model
 from depthnet.training import distributed as D
-from depthnet.training.config import check_config, micro_batch_size
+from depthnet.training.config import PRECISIONS, check_config, micro_batch_size
 from depthnet.training.logger import RunLogger, append_metrics_json, depth_panel, memory_mib
 from depthnet.training.optim import build_optimizer, build_scheduler
 from depthnet.training.seed import (
@@ -53,7 +53,6 @@ from depthnet.training.seed import (
 
 log = logging.getLogger(__name__)
 
-PRECISIONS = {"32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 
 class NonFiniteLossError(RuntimeError):
@@ -95,6 +94,8 @@ class Run:
     run_dir: Path
     logger: RunLogger | None
     consistent: bool = True          # False while parameters are being updated
+    last_saved: tuple | None = None  # (step, best_step) of the last last.pt written by this process
+    config: dict[str, Any] = field(default_factory=dict)  # resolved_config(cfg), saved in checkpoints
 
     @property
     def ckpt_dir(self) -> Path:
@@ -170,13 +171,26 @@ def total_training_steps(cfg: DictConfig, steps_per_epoch: int) -> int:
 
 # --------------------------------------------------------------------------- checkpoints
 def params_finite(net: torch.nn.Module) -> bool:
-    return all(bool(torch.isfinite(p).all()) for p in net.parameters())
+    """One device-to-host sync for all parameters."""
+    flags = [torch.isfinite(p).all() for p in net.parameters()]
+    return bool(torch.stack(flags).all()) if flags else True
+
+
+def ddp_module(model: torch.nn.Module) -> DistributedDataParallel | None:
+    """The DDP wrapper inside `model` (also under torch.compile), or None."""
+    model = getattr(model, "_orig_mod", model)
+    return model if isinstance(model, DistributedDataParallel) else None
 
 
 def save_training_checkpoint(run: Run, state: TrainState, path: Path) -> Path | None:
     """Full training state (rank 0). Refuses to write non-finite weights over a good file."""
     if not run.dist.is_main:
         return None
+    key = (state.step, state.best_step)
+    if key == run.last_saved and path.is_file():
+        # already written at this step (e.g. ckpt_every_steps and the epoch end coincide): a
+        # resume from either copy continues identically, so skip the second model+optimizer write
+        return path
     if not params_finite(run.net):
         log.error("not writing %s: the model has non-finite parameters", path)
         return None
@@ -195,16 +209,18 @@ def save_training_checkpoint(run: Run, state: TrainState, path: Path) -> Path | 
         data_state={"epoch": state.epoch, "batches_in_epoch": state.batches_in_epoch, "seed": int(run.cfg.seed),
                     "global_batch_size": int(t.batch_size), "world_size": run.dist.world_size},
         rng=state.rng,
-        config=resolved_config(run.cfg),
+        config=run.config,
     )
-    return save_checkpoint(path, payload)
+    written = save_checkpoint(path, payload)
+    run.last_saved = key
+    return written
 
 
 def save_best_checkpoint(run: Run, state: TrainState, metrics: dict[str, Any]) -> None:
     if run.dist.is_main and params_finite(run.net):
         save_checkpoint(run.ckpt_dir / "best.pt", model_checkpoint(
             run.net, step=state.step, epoch=state.epoch, monitor=run.cfg.trainer.monitor,
-            best_metric=state.best_metric, metrics=metrics, config=resolved_config(run.cfg),
+            best_metric=state.best_metric, metrics=metrics, config=run.config,
         ))
 
 
@@ -251,8 +267,9 @@ def validate(run: Run, step: int) -> dict[str, Any]:
         preds = predict_depth(net, images, flip_tta=cfg.trainer.val_flip_tta, resize_to_multiple=True,
                               output_size=tuple(gts.shape[-2:])).float().cpu()
         acc.update_batch(preds, gts)
-        if len(panel) < cfg.logger.num_images:
-            panel.extend(zip(images.cpu(), gts, preds))
+        need = cfg.logger.num_images - len(panel)
+        if need > 0:
+            panel.extend(zip(batch["image"][:need], gts[:need], preds[:need]))  # the CPU copies
     net.train(was_training)
     acc.all_reduce()
     metrics = acc.compute()
@@ -315,8 +332,9 @@ def train_step(run: Run, micro_batches) -> tuple[float, float, bool, tuple]:
         gts = batch["depth"].to(device, non_blocking=True)
         if cfg.channels_last:
             images = images.contiguous(memory_format=torch.channels_last)
-        sync = i == accum - 1 or not isinstance(run.model, DistributedDataParallel)
-        with contextlib.nullcontext() if sync else run.model.no_sync():
+        ddp = ddp_module(run.model)
+        sync = i == accum - 1 or ddp is None  # gradients all-reduced on the last micro-batch only
+        with contextlib.nullcontext() if sync else ddp.no_sync():
             with autocast(run):
                 preds = run.model(model_input(images, run.net))
             loss = run.loss_fn(preds, gts)  # float32, autocast disabled inside
@@ -383,8 +401,6 @@ def train_one_epoch(run: Run, state: TrainState, progress: tqdm | None) -> None:
     batches = iter(run.train_loader)
     window = dict(loss=0.0, grad_norm=0.0, images=0, steps=0, t0=time.perf_counter())
     while state.batches_in_epoch < run.steps_per_epoch and state.step < run.total_steps:
-        if run.dist.device.type == "cuda":
-            torch.cuda.reset_peak_memory_stats(run.dist.device)
         loss, grad_norm, stepped, last = train_step(run, [next(batches) for _ in range(accum)])
         state.batches_in_epoch += 1
         if not stepped:
@@ -413,8 +429,10 @@ def train_one_epoch(run: Run, state: TrainState, progress: tqdm | None) -> None:
             progress.set_postfix(loss=f"{loss:.4f}", lr=f"{run.optimizer.param_groups[0]['lr']:.2e}", epoch=state.epoch,
                                  refresh=False)  # drawn at tqdm's own interval
         if state.step % lcfg.log_every_steps == 0:
-            log_train(run, state, window)
+            log_train(run, state, window)  # CUDA peak memory since the last log line
             window = dict(loss=0.0, grad_norm=0.0, images=0, steps=0, t0=time.perf_counter())
+            if run.dist.device.type == "cuda":
+                torch.cuda.reset_peak_memory_stats(run.dist.device)
         if run.logger is not None and lcfg.image_every_steps and state.step % lcfg.image_every_steps == 0:
             images, gts, preds = (x[: lcfg.num_images] for x in last)
             run.logger.image("train/panel", depth_panel(images, gts, preds, max_depth=run.cfg.data.max_depth,
@@ -452,7 +470,7 @@ def setup(cfg: DictConfig, dist: D.DistInfo) -> tuple[Run, TrainState]:
         cfg=cfg, dist=dist, model=model, net=net, optimizer=optimizer, scheduler=scheduler, scaler=scaler,
         loss_fn=build_loss(cfg.loss), train_set=train_set, train_sampler=sampler, train_loader=train_loader,
         val_loader=val_loader, total_steps=total_steps, steps_per_epoch=steps_per_epoch, run_dir=run_dir,
-        logger=RunLogger(run_dir, cfg.logger) if dist.is_main else None,
+        logger=RunLogger(run_dir, cfg.logger) if dist.is_main else None, config=resolved_config(cfg),
     )
     state = resume_from(run, cfg.resume) if cfg.resume else TrainState(rng=capture_rng_state())
     return run, state
@@ -466,7 +484,7 @@ def train(cfg: DictConfig, dist: D.DistInfo) -> dict[str, Any]:
         log.info("run dir %s: %s, %d steps (%d per epoch), global batch %d (%d ranks x %d micro x %d accum), %s",
                  run.run_dir, cfg.model.name, run.total_steps, run.steps_per_epoch, t.batch_size, dist.world_size,
                  micro_batch_size(cfg, dist.world_size), t.accumulate_grad_batches, dist.device)
-        run.logger.text("config", OmegaConf.to_yaml(resolved_config(cfg)))
+        run.logger.text("config", OmegaConf.to_yaml(run.config))
     progress = tqdm(total=run.total_steps, initial=state.step, desc="train", dynamic_ncols=True,
                     disable=not (dist.is_main and t.progress_bar))
     t0, start_step = time.perf_counter(), state.step
@@ -504,7 +522,7 @@ def train(cfg: DictConfig, dist: D.DistInfo) -> dict[str, Any]:
                  (state.step - start_step) / max(elapsed, 1e-9), format_metrics(final) if final else "no validation")
         log.info("best %s %s at step %s; checkpoints in %s", t.monitor, state.best_metric, state.best_step, run.ckpt_dir)
         final_scalars = {k: v for k, v in final.items() if k in ("abs_rel", "rmse", "d1")}
-        run.logger.hparams(resolved_config(cfg), {f"best_{t.monitor}": state.best_metric, **final_scalars})
+        run.logger.hparams(run.config, {f"best_{t.monitor}": state.best_metric, **final_scalars})
         run.logger.close()
     return summary
 

@@ -72,15 +72,19 @@ class EpochSeededDataset(Dataset):
         return len(self.dataset)
 
     def __getitem__(self, index: int):
-        state = capture_rng_state(cuda=False)
+        # raw generator states (not the checkpoint format of capture_rng_state: this runs per
+        # sample); the CPU generator only (torch.manual_seed would reseed every CUDA device too)
+        py, npy, pt = random.getstate(), np.random.get_state(), torch.get_rng_state()
         s = sample_seed(self.seed, self.epoch, index)
         random.seed(s)
         np.random.seed(s % 2**32)
-        torch.manual_seed(s)
+        torch.default_generator.manual_seed(s)
         try:
             return self.dataset[index]
         finally:
-            restore_rng_state(state)
+            random.setstate(py)
+            np.random.set_state(npy)
+            torch.set_rng_state(pt)
 
 
 # --------------------------------------------------------------------------- RNG state I/O
