@@ -87,10 +87,16 @@ def peak_matmul_flops(n: int = 2048, reps: int = 5) -> float:
 
 
 
-def time_interleaved(paths: dict, runs: int, warmup: int) -> dict[str, list[float]]:
+def time_interleaved(paths: dict, runs: int, warmup: int, pause: float = 0.0) -> dict[str, list[float]]:
     """Latency (ms) of every path, timed round-robin: each round runs every path once, the
     starting path rotating, so all paths see the same background load over time (these
-    machines are shared; timing the paths one after the other would compare load, not code)."""
+    machines are shared; timing the paths one after the other would compare load, not code).
+
+    ``pause`` seconds of sleep before each timed call let the previous path's thread pool go
+    idle: ONNX Runtime's intra-op threads and PyTorch's OpenMP threads spin-wait for a while
+    after a run, and without a pause they take cores from whichever path runs next. Measured
+    on the 2-core VM: transformers' GLPN-B4 right after an ORT run took 1460-1689 ms, after a
+    1 s pause 1198-1318 ms (ORT itself 822-917 ms either way)."""
     names = list(paths)
     for _ in range(warmup):
         for name in names:
@@ -98,6 +104,8 @@ def time_interleaved(paths: dict, runs: int, warmup: int) -> dict[str, list[floa
     times: dict[str, list[float]] = {name: [] for name in names}
     for r in range(runs):
         for name in names[r % len(names):] + names[: r % len(names)]:
+            if pause:
+                time.sleep(pause)
             t0 = time.perf_counter()
             paths[name]()
             times[name].append(1000.0 * (time.perf_counter() - t0))
@@ -129,6 +137,7 @@ def main(argv=None) -> int:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--runs", type=int, default=3, help="timed runs per path (median reported)")
     p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--pause", type=float, default=1.0, help="seconds of idle before each timed call, so no thread pool still spins from the previous path")
     p.add_argument("--threads", type=int, default=None, help="intra-op threads for PyTorch and ORT (default: physical cores)")
     p.add_argument("--model", default="depthnet_b4")
     p.add_argument("--reference-model", default="glpdepth_b4")
@@ -264,7 +273,7 @@ def main(argv=None) -> int:
     # ------------------------------------------------------------------ timing, all paths together
     load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     log(f"timing {len(runners)} paths round-robin: {args.warmup} warm-up + {args.runs} timed rounds (load average {load0:.1f})")
-    times = time_interleaved(runners, args.runs, args.warmup)
+    times = time_interleaved(runners, args.runs, args.warmup, args.pause)
     load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     results["load_average"] = [load0, load1]
     for label, ts in times.items():
@@ -310,7 +319,8 @@ def main(argv=None) -> int:
     results["targets"] = targets
     floor = 1000 * flops[args.model] / peak
     header = [
-        f"Machine: {machine}. Input {h}x{w}, batch 1, median of {args.runs} round-robin rounds after {args.warmup} warm-up "
+        f"Machine: {machine}. Input {h}x{w}, batch 1, median of {args.runs} round-robin rounds after {args.warmup} warm-up, "
+        f"{args.pause:g} s idle before each timed call "
         f"(load average {load0:.1f} at the start, {load1:.1f} at the end: the 2 cores are shared).",
         f"Peak fp32 matmul {peak / 1e9:.0f} GFLOP/s; {args.model} {flops[args.model] / 1e9:.1f} GFLOP -> FLOP-bound floor {floor:.0f} ms.",
         f"fp32 depth on the {len(eval_frames)} synthetic eval frames: {results['fp32_depth']['min']:.2f}..{results['fp32_depth']['max']:.2f} m "

@@ -137,6 +137,32 @@ def test_onnx_export_smoke_dynamic_height_width(tmp_path):
         assert abs(out - ref).max() < 1e-4
 
 
+def test_onnx_export_writes_each_conv_gate_as_two_convs(tmp_path):
+    """Under export a Conv(2c) + SimpleGate becomes two Conv(c) and a Mul (no Slice of the
+    2c map, which ONNX would copy); ONNX Runtime still matches eager PyTorch."""
+    onnx = pytest.importorskip("onnx")
+    onnxruntime = pytest.importorskip("onnxruntime")
+    from depthnet.models.decoders import ConvGate
+
+    model = build_model("depthnet_b0").eval()
+    path = tmp_path / "gates.onnx"
+    torch.onnx.export(model, (torch.randn(1, 3, 64, 96),), str(path), input_names=["image"], output_names=["depth"], opset_version=17, dynamo=False)
+    nodes = onnx.load(str(path)).graph.node
+    gates = [name for name, m in model.named_modules() if isinstance(m, ConvGate)]
+    assert len(gates) >= 3 * 2 + 1 + 6  # three SFF blocks x 2, the head, the ASPP branches and projection
+    for name in gates:
+        *_, parent, leaf = name.split(".")
+        scope = f"/{parent}.{leaf}/" if leaf.isdigit() else f"/{parent}/{leaf}/"  # torch.onnx node-name scopes
+        ops = sorted(n.op_type for n in nodes if scope in n.name)
+        assert ops.count("Conv") == 2 and "Mul" in ops, (name, ops)
+        assert not {"Slice", "Split"} & set(ops), (name, ops)
+    x = torch.randn(1, 3, 64, 96)
+    sess = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        ref = model(x).numpy()
+    assert abs(sess.run(None, {"image": x.numpy()})[0] - ref).max() < 1e-4
+
+
 def test_glpdepth_b4_matches_transformers_glpn_size():
     """transformers' GLPN is the published GLPDepth architecture: same parameter count."""
     pytest.importorskip("transformers")

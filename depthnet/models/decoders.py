@@ -41,10 +41,34 @@ def conv3x3(cin: int, cout: int, dilation: int = 1) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, 3, padding=dilation, dilation=dilation)
 
 
-def conv_gate(cin: int, cout: int, kernel: int = 3, dilation: int = 1) -> nn.Sequential:
-    """``Conv(cin -> 2*cout) + SimpleGate``: the BN-free replacement of ``Conv + BN + ReLU``."""
-    padding = dilation * (kernel // 2)
-    return nn.Sequential(nn.Conv2d(cin, 2 * cout, kernel, padding=padding, dilation=dilation), SimpleGate())
+class ConvGate(nn.Sequential):
+    """``Conv(cin -> 2*cout) + SimpleGate``: the BN-free replacement of ``Conv + BN + ReLU``.
+
+    Eager PyTorch runs one convolution and multiplies its two channel halves. Under ONNX export
+    the convolution is written as two convolutions, one per half, whose outputs are multiplied:
+    the same maths, but ONNX has no views, so the one-conv form costs two Slice copies of the
+    whole 2*cout map (for the full-resolution head: 21 ms of 877 ms in ONNX Runtime at 480x640,
+    plus a layout reorder), while two convs keep ORT's blocked layout through the Mul.
+    The state dict is the plain ``Sequential(Conv2d, SimpleGate)`` one (keys ``0.weight``, ``0.bias``).
+    """
+
+    def __init__(self, cin: int, cout: int, kernel: int = 3, dilation: int = 1) -> None:
+        padding = dilation * (kernel // 2)
+        super().__init__(nn.Conv2d(cin, 2 * cout, kernel, padding=padding, dilation=dilation), SimpleGate())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not torch.onnx.is_in_onnx_export():
+            return super().forward(x)
+        conv = self[0]
+        (w1, w2), (b1, b2) = conv.weight.chunk(2), conv.bias.chunk(2)
+        a = F.conv2d(x, w1, b1, padding=conv.padding, dilation=conv.dilation)
+        b = F.conv2d(x, w2, b2, padding=conv.padding, dilation=conv.dilation)
+        return a * b
+
+
+def conv_gate(cin: int, cout: int, kernel: int = 3, dilation: int = 1) -> ConvGate:
+    """``Conv(cin -> 2*cout) + SimpleGate`` (see `ConvGate`)."""
+    return ConvGate(cin, cout, kernel, dilation)
 
 
 def conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
