@@ -18,6 +18,9 @@ PY=${PYTHON:-python3}
 {
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
   $PY -c "import torch, onnxruntime as ort; print('torch', torch.__version__, 'cuda', torch.version.cuda, '| onnxruntime', ort.__version__, ort.get_available_providers())"
+  echo "== 0/2 CPU forecast of the step memory at batch 10 x 448x576 (to compare with 1/2) =="
+  $PY bench/train_step.py --forecast-memory --batch 10 --crop 448 576 --modes fp32 bf16 bf16+ckpt \
+      --json "$OUT/train_memory_forecast.json"
   echo "== 1/2 training step, batch 10 x 448x576 =="
   $PY bench/train_step.py --device cuda --batch 10 --crop 448 576 --modes fp32 bf16 bf16+ckpt --steps 5 --warmup 2 \
       --json "$OUT/train_step.json"

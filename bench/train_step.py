@@ -4,6 +4,7 @@ modes (fp32, activation checkpointing, bf16 autocast).
 
     python bench/train_step.py                           # batch 2 x 224x288, CPU, ~ minutes on 2 cores
     python bench/train_step.py --crop 448 576 --batch 10 --device cuda   # the paper's setting
+    python bench/train_step.py --crop 448 576 --batch 10 --forecast-memory  # its memory, forecast on CPU
 
 Each (model, mode) runs in a fresh subprocess so its peak memory is its own: on CPU the peak
 resident set size during the timed steps minus the RSS before the first step (weights and
@@ -93,6 +94,65 @@ def measure(model_name: str, mode: str, batch: int, crop: tuple[int, int], steps
     return out
 
 
+def saved_activation_bytes(model_name: str, mode: str, batch: int, crop: tuple[int, int]) -> dict:
+    """Bytes autograd keeps from the forward pass for the backward (one training forward on CPU).
+
+    Counted with `torch.autograd.graph.saved_tensors_hooks`, once per distinct storage, leaving
+    out the parameters (those are in the training state). Under bf16 autocast this includes the
+    bf16 weight copies autocast makes. With activation checkpointing only what the checkpointed
+    blocks keep (their inputs) is seen; each block's activations come back for a moment during
+    its recomputation in the backward pass. This is the part of a training step's memory that
+    grows with the batch; the rest is the training state, 16 bytes per parameter in fp32 with
+    AdamW (weights, gradients, exp_avg, exp_avg_sq).
+    """
+    import torch
+
+    from depthnet.inference import model_input
+    from depthnet.models import build_model
+
+    torch.manual_seed(0)
+    spec = MODES[mode]
+    net = build_model(model_name).train()
+    net.set_grad_checkpointing(spec["grad_checkpointing"])
+    param_storages = {p.untyped_storage().data_ptr() for p in net.parameters()}
+    seen: dict[int, int] = {}
+
+    def pack(t: torch.Tensor) -> torch.Tensor:
+        storage = t.untyped_storage()
+        if storage.data_ptr() not in param_storages:
+            seen[storage.data_ptr()] = storage.nbytes()
+        return t
+
+    dtype = torch.bfloat16 if spec["precision"] == "bf16" else None
+    images = torch.rand(batch, 3, *crop)
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        with torch.autocast("cpu", dtype=dtype, enabled=dtype is not None):
+            pred = net(model_input(images, net))
+    params = sum(p.numel() for p in net.parameters())
+    del pred
+    return dict(model=model_name, mode=mode, batch=batch, crop=list(crop), saved_bytes=sum(seen.values()),
+                state_bytes=16 * params)
+
+
+def memory_forecast(models, modes, batch: int, crop: tuple[int, int]) -> list[dict]:
+    """Forecast of a training step's memory at ``batch`` from CPU forwards at batch 1 and 2:
+    saved(b) = fixed + b x per_sample (``fixed``: what does not grow with the batch, e.g. the
+    bf16 weight copies of autocast), forecast = training state + saved(batch). A lower bound for
+    the CUDA peak: kernel workspaces, the gradient of the largest activation and, with
+    checkpointing, one block's recomputed activations come on top."""
+    rows = []
+    for mode in modes:
+        for model_name in models:
+            one = saved_activation_bytes(model_name, mode, 1, crop)
+            two = saved_activation_bytes(model_name, mode, 2, crop)
+            per_sample = two["saved_bytes"] - one["saved_bytes"]
+            fixed = one["saved_bytes"] - per_sample
+            rows.append(dict(model=model_name, mode=mode, crop=list(crop), target_batch=batch, state_bytes=one["state_bytes"],
+                             fixed_bytes=fixed, per_sample_bytes=per_sample,
+                             forecast_bytes=one["state_bytes"] + fixed + batch * per_sample))
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--models", nargs="+", default=["depthnet_b4", "glpdepth_b4"])
@@ -103,12 +163,32 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=1, help="untimed steps first (allocates the AdamW state)")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.add_argument("--json", default=None, help="also write the results here")
+    p.add_argument("--forecast-memory", action="store_true",
+                   help="no timing: forecast the memory of a step at --batch x --crop from the activations one "
+                        "CPU forward keeps for the backward (training state + batch x per-sample activations)")
     p.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
 
     if args._child:
         model_name, mode = args._child.split(",")
         print(json.dumps(measure(model_name, mode, args.batch, tuple(args.crop), args.steps, args.warmup, args.device)))
+        return
+
+    if args.forecast_memory:
+        rows = memory_forecast(args.models, args.modes, args.batch, tuple(args.crop))
+        h, w = args.crop
+        gib = 2.0**30
+        print(f"\nMemory forecast of a training step at batch {args.batch} x {h}x{w}, from the tensors CPU forwards at "
+              "batch 1 and 2 keep for the backward (a lower bound for CUDA max allocated: workspaces and transient "
+              "gradients come on top)\n")
+        print("| model | mode | training state (GiB) | saved, fixed (GiB) | saved per sample (GiB) | forecast (GiB) |")
+        print("|---|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['model']} | {r['mode']} | {r['state_bytes'] / gib:.2f} | {r['fixed_bytes'] / gib:.2f} | "
+                  f"{r['per_sample_bytes'] / gib:.3f} | {r['forecast_bytes'] / gib:.1f} |")
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(rows, f, indent=2)
         return
 
     results = []

@@ -32,3 +32,24 @@ def test_train_step_bench_child_measures_a_step():
     result = _load("train_step").measure("depthnet_b0", "fp32", batch=1, crop=(64, 96), steps=1, warmup=1, device="cpu")
     assert result["model"] == "depthnet_b0" and result["images_per_s"] > 0 and result["peak_mib"] >= 0
     assert result["params_m"] == 6.902119
+
+
+def test_train_memory_forecast_counts_per_sample_activations():
+    """The CPU memory forecast behind the 24 GB question: saved activations grow linearly with
+    the batch, bf16 autocast and activation checkpointing keep less per sample, the training
+    state is 16 B/param, and the forecast is state + fixed + batch x per sample."""
+    bench = _load("train_step")
+
+    def saved(mode, batch):
+        return bench.saved_activation_bytes("depthnet_b0", mode, batch=batch, crop=(64, 96))["saved_bytes"]
+
+    s1, s2, s3 = (saved("fp32", b) for b in (1, 2, 3))
+    fp32 = s2 - s1
+    assert abs((s3 - s2) - fp32) < 0.02 * fp32  # linear in the batch
+    assert fp32 > 50 * 73_728  # a (1, 3, 64, 96) fp32 input alone is 73,728 bytes
+    assert saved("bf16", 2) - saved("bf16", 1) < 0.8 * fp32
+    assert saved("fp32+ckpt", 2) - saved("fp32+ckpt", 1) < 0.8 * fp32  # B0: the decoder is not checkpointed
+    (row,) = bench.memory_forecast(["depthnet_b0"], ["fp32"], batch=10, crop=(64, 96))
+    assert row["state_bytes"] == 16 * 6_902_119
+    assert row["per_sample_bytes"] == fp32
+    assert row["forecast_bytes"] == row["state_bytes"] + (s1 - fp32) + 10 * fp32
