@@ -278,7 +278,9 @@ class CaptureSource(FrameSource):
                 failures = 0
                 yield Frame(index, ts, image)
             else:
-                if self.is_file and (self.total <= 0 or self.cap.get(cv2.CAP_PROP_POS_FRAMES) >= self.total):
+                # end of a file: our own count reached the frame count (a corrupt frame does not
+                # advance CAP_PROP_POS_FRAMES, so that alone would stay one behind after it)
+                if self.is_file and (self.total <= 0 or index >= self.total or self.cap.get(cv2.CAP_PROP_POS_FRAMES) >= self.total):
                     self.end_reason = "end of video"
                     return
                 failures += 1
@@ -364,6 +366,7 @@ class Summary:
     latency_ms_p99: float | None = None
     boxes: int = 0
     boxes_without_distance: int = 0
+    video_errors: int = 0
     scale_recovery: bool = False
     scale_frames: int = 0
     scale_mean: float | None = None
@@ -388,6 +391,8 @@ class Summary:
             f"latency     p50 {f(self.latency_ms_p50, '.1f')} ms, p90 {f(self.latency_ms_p90, '.1f')} ms, p99 {f(self.latency_ms_p99, '.1f')} ms",
             f"boxes       {self.boxes} ({self.boxes_without_distance} without a valid distance)",
         ]
+        if self.video_errors:
+            lines.append(f"video       {self.video_errors} frames not written to the depth video (see the log)")
         if self.scale_recovery:
             lines.append(f"scale       mean {f(self.scale_mean, '.4f')} over {self.scale_frames} frames, CV {f(self.scale_cv_percent, '.2f')}%")
         return "\n".join(lines)
@@ -435,8 +440,10 @@ class VideoSink:
 
         from depthnet.viz import colorize_depth, draw_boxes
 
-        boxes = [r["box"] for r in records]
-        labels = [f"{r['label']} " + ("--" if r["distance"] is None else f"{r['distance']:.2f} m") for r in records]
+        h, w = frame.shape[:2]
+        shown = [(clip_box(r["box"], (h, w)), r) for r in records]  # as measured: clipped, outside ones not drawn
+        boxes = [b for b, _ in shown if b is not None]
+        labels = [f"{r['label']} " + ("--" if r["distance"] is None else f"{r['distance']:.2f} m") for b, r in shown if b is not None]
         left = draw_boxes(frame, boxes, labels) if boxes else frame
         right = colorize_depth(depth, self.depth_range, self.cmap)
         right = draw_boxes(right, boxes, labels) if boxes else right
@@ -513,10 +520,15 @@ def run(
     failures_in_a_row = 0
     start = time.perf_counter()
     end_reason = None
+    frames = iter(source)
     try:
-        for frame in source:
+        while True:
             if opts.max_frames is not None and summary.frames_received >= opts.max_frames:
-                end_reason = f"max frames ({opts.max_frames})"
+                end_reason = f"max frames ({opts.max_frames})"  # checked before reading: a live source is not read once more
+                break
+            frame = next(frames, None)
+            if frame is None:
+                end_reason = source.end_reason
                 break
             summary.frames_received += 1
             if frame.image is None:
@@ -574,7 +586,11 @@ def run(
                 out.write(json.dumps(line) + "\n")
                 out.flush()
             if sink is not None:
-                sink.write(frame.image, depth, records)
+                try:
+                    sink.write(frame.image, depth, records)
+                except Exception as e:  # the depth video is a by-product: its failure never stops the runner
+                    summary.video_errors += 1
+                    print(f"[ground-station] frame {frame.index}: depth video not written ({type(e).__name__}: {e})", file=log)
             if opts.log_every and summary.frames_processed % opts.log_every == 1 % opts.log_every:
                 elapsed = time.perf_counter() - start
                 print(
@@ -582,8 +598,6 @@ def run(
                     f"latency {latency:.0f} ms, {len(records)} boxes, skipped {sum(skips.values())}",
                     file=log,
                 )
-        else:
-            end_reason = source.end_reason
     except KeyboardInterrupt:
         end_reason = "interrupted"
     finally:

@@ -118,6 +118,64 @@ def test_runner_on_video_file(models, tmp_path):
     assert ok and vis.shape == (H, 2 * W, 3)  # [frame | colourised depth]
 
 
+def corrupt_video_frame(path: Path, index: int) -> Path:
+    """Zero the index-th JPEG (SOI to EOI) in an MJPG .avi, container intact: that frame no longer decodes."""
+    import re
+
+    data = bytearray(path.read_bytes())
+    start = [m.start() for m in re.finditer(b"\xff\xd8\xff", data)][index]
+    end = data.index(b"\xff\xd9", start) + 2
+    data[start:end] = bytes(end - start)
+    path.write_bytes(data)
+    return path
+
+
+def test_runner_on_video_with_corrupt_frame_and_out_of_frame_boxes(models, tmp_path):
+    """A corrupt frame inside a video file is skipped and counted, the file still ends as
+    "end of video" (not "stream lost"), and boxes partly or far outside the frame are clipped,
+    in the JSON lines and in the depth video."""
+    plain, _ = models
+    video = corrupt_video_frame(write_video(tmp_path / "in.avi", 6, fps=30), 2)
+    boxes = write_boxes(tmp_path / "boxes.jsonl", [
+        {"frame": 1, "boxes": [{"x1": 60, "y1": -20, "x2": 140, "y2": 40},  # partly outside
+                               {"x1": 10, "y1": 10, "x2": 1e10, "y2": 50},  # far outside int32 for the drawing
+                               {"x1": 200, "y1": 200, "x2": 300, "y2": 300}]},  # entirely outside
+    ])
+    out, summary_path = tmp_path / "out.jsonl", tmp_path / "s.json"
+    rc = cli_main(["--model", str(plain), "--source", str(video), "--boxes", str(boxes), "--out", str(out),
+                   "--video", str(tmp_path / "depth.avi"), "--summary", str(summary_path)])
+    assert rc == 0
+    lines = read_jsonl(out)
+    check_schema(lines)
+    assert [line["frame"] for line in lines] == [0, 1, 3, 4, 5]
+    partly, far, outside = lines[1]["boxes"]
+    assert partly["distance"] is not None and far["distance"] is not None
+    assert outside["distance"] is None and outside["bearing"] is None
+    summary = json.loads(summary_path.read_text())
+    assert summary["end_reason"] == "end of video"
+    assert summary["frames_received"] == 6 and summary["frames_skipped"] == 1 and summary["skip_reasons"] == {"unreadable": 1}
+    assert summary["video_errors"] == 0
+    cap = cv2.VideoCapture(str(tmp_path / "depth.avi"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 5
+
+
+def test_max_frames_does_not_read_past_the_limit(models):
+    """A live source is not asked for one more frame than --max-frames (it could block)."""
+    plain, _ = models
+    pulled = []
+
+    class Live(FrameSource):
+        name, fps = "live", 30.0
+
+        def __iter__(self):
+            for i, image in enumerate(frames(5)):
+                pulled.append(i)
+                yield Frame(i, i / 30, image)
+
+    summary = run(OnnxDepthModel(plain), Live(), options=RunnerOptions(max_frames=2, log_every=0))
+    assert summary.frames_processed == 2 and pulled == [0, 1] and summary.end_reason == "max frames (2)"
+
+
 def test_runner_on_folder_with_corrupt_frame_and_bad_boxes(models, tmp_path):
     plain, _ = models
     folder = tmp_path / "frames"
