@@ -29,13 +29,13 @@ parity:                    # ONNX Runtime vs the PyTorch inference path; non-zer
 
 precisions: []             # reduced-precision variants: any of fp16, int8_dynamic, int8_static
 
-data:                      # synthetic rooms rendered at the drone's frame size (other data configs keep theirs)
+data:                      # frames at the drone's 480x640, whatever the data config (NYU and folder already are)
   height: 480
   width: 640
 
 quantization:
   size: [480, 640]         # frames are resized to this H, W for calibration and the error measurement
-  calibration_frames: 8    # int8_static: frames of the data config's train split (data=nyu data.root=... for NYU)
+  calibration_frames: 8    # int8_static: full, unaugmented frames of the data config's train split (data=nyu data.root=...)
   eval_frames: 4           # error vs fp32 measured on frames of the data config's val split
   int8_ops: [MatMul]       # ops quantised to int8 (null: every op onnxruntime can quantise). Conv is left
                            # out: with trained weights int8 convs cost depthnet_b4 3.4-13.5 % abs rel (docs/deployment.md)

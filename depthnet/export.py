@@ -73,6 +73,10 @@ class ModelInputError(ValueError):
     """The ONNX model or an input does not fit the contract (wrong file, dtype, rank, size)."""
 
 
+class ExportError(RuntimeError):
+    """The exporter or `onnx.checker` failed: no model was written (exit 3 of the CLI)."""
+
+
 class ProviderUnavailableError(RuntimeError):
     """The requested ONNX Runtime execution provider is not in this onnxruntime build."""
 
@@ -487,7 +491,12 @@ class OnnxDepthModel:
         if not path.is_file():
             raise FileNotFoundError(f"ONNX model not found: {path}")
         self.path = path
-        self.session = make_session(path, provider, threads=threads, optimization=optimization)
+        try:
+            self.session = make_session(path, provider, threads=threads, optimization=optimization)
+        except (ProviderUnavailableError, ValueError):
+            raise
+        except Exception as e:  # onnxruntime's InvalidProtobuf / Fail: a truncated or non-ONNX file
+            raise ModelInputError(f"{path}: cannot load as an ONNX model ({type(e).__name__}: {e})") from e
         props = self.session.get_modelmeta().custom_metadata_map
         self.meta = DeployMetadata.from_props(props, source=str(path))
         inputs = self.session.get_inputs()
@@ -513,9 +522,10 @@ class OnnxDepthModel:
         """The (H, W) the graph will be fed for an HxW frame."""
         if self.static_size is not None:
             return self.static_size
-        if self.meta.resize_in_graph:
-            return height, width
         m = self.meta.size_multiple
+        if self.meta.resize_in_graph:
+            # the graph rounds each side to the nearest multiple, which is 0 for sides <= m / 2
+            return (height, width) if min(height, width) > m // 2 else fit_size(height, width, m)
         if height % m == 0 and width % m == 0:
             return height, width
         return fit_size(height, width, m)
@@ -958,6 +968,9 @@ def run_export(cfg, model: nn.Module | None = None, echo: Callable[[str], None] 
     from depthnet.calibration import LinearCorrection
     from depthnet.checkpoint import load_model
 
+    unknown = [p for p in (cfg.precisions or []) if p not in PRECISIONS]
+    if unknown:  # before the minutes of export and parity, not after
+        raise ValueError(f"precisions: unknown {unknown}, expected some of {list(PRECISIONS)}")
     ckpt_path = None
     if model is None:
         ckpt_path = cfg.ckpt_path
@@ -968,21 +981,27 @@ def run_export(cfg, model: nn.Module | None = None, echo: Callable[[str], None] 
     tmp = output.with_name(output.name + ".tmp")
 
     t0 = time.perf_counter()
-    meta = export_onnx(
-        model, tmp, exporter=cfg.exporter, opset=cfg.opset, embed_preprocessing=cfg.embed_preprocessing,
-        resize_to_multiple=cfg.resize_to_multiple, correction=correction, example_size=tuple(cfg.example_size),
-        checkpoint=ckpt_path,
-    )
-    export_s = time.perf_counter() - t0
-    echo(
-        f"exported {meta.model_name} ({meta.encoder}) with the {cfg.exporter} exporter, opset {meta.opset}, "
-        f"input {meta.input_name}: {meta.input_dtype} {meta.input_layout} {meta.color_order}, in {export_s:.1f} s"
-    )
-    report = ExportReport(output=str(output), metadata=meta.to_props(), export_s=export_s, checked=False)
-    if cfg.check:
-        check_onnx(tmp)
-        report.checked = True
-        echo("onnx.checker.check_model(full_check=True): ok")
+    try:
+        meta = export_onnx(
+            model, tmp, exporter=cfg.exporter, opset=cfg.opset, embed_preprocessing=cfg.embed_preprocessing,
+            resize_to_multiple=cfg.resize_to_multiple, correction=correction, example_size=tuple(cfg.example_size),
+            checkpoint=ckpt_path,
+        )
+        export_s = time.perf_counter() - t0
+        echo(
+            f"exported {meta.model_name} ({meta.encoder}) with the {cfg.exporter} exporter, opset {meta.opset}, "
+            f"input {meta.input_name}: {meta.input_dtype} {meta.input_layout} {meta.color_order}, in {export_s:.1f} s"
+        )
+        report = ExportReport(output=str(output), metadata=meta.to_props(), export_s=export_s, checked=False)
+        if cfg.check:
+            check_onnx(tmp)
+            report.checked = True
+            echo("onnx.checker.check_model(full_check=True): ok")
+    except Exception as e:
+        tmp.unlink(missing_ok=True)  # no half-written or unchecked model is left behind
+        if isinstance(e, ValueError):  # bad options (opset, example size, exporter name): exit 2
+            raise
+        raise ExportError(f"exporting {ckpt_path or type(model).__name__} to {output} failed: {type(e).__name__}: {e}") from e
 
     if cfg.parity.enabled:
         rows = parity_check(
@@ -1015,7 +1034,8 @@ def run_export(cfg, model: nn.Module | None = None, echo: Callable[[str], None] 
         def frames(n: int, split: str) -> list[np.ndarray]:
             if n <= 0:
                 return []
-            return sample_frames(n, *size, split=split, dataset=build_dataset(data_cfg, split) if data_cfg is not None else None)
+            dataset = build_dataset(data_cfg, split, augment=False) if data_cfg is not None else None  # full, unaugmented frames
+            return sample_frames(n, *size, split=split, dataset=dataset)
 
         calib = frames(q.calibration_frames, "train") if "int8_static" in precisions else []
         evals = frames(q.eval_frames, "val")

@@ -87,7 +87,8 @@ def parse_detection(obj: Any, where: str) -> Detection:
     box = tuple(_number(obj[k], k, where) for k in ("x1", "y1", "x2", "y2"))
     score = obj.get("score")
     score = None if score is None else _number(score, "score", where)
-    return Detection(box=box, label=str(obj.get("label", "object")), score=score)
+    label = obj.get("label")
+    return Detection(box=box, label="object" if label is None else str(label), score=score)
 
 
 class BoxIndex:

@@ -4,7 +4,8 @@
         [calibration=calib.yaml] [exporter=dynamo] [precisions='[fp16,int8_dynamic,int8_static]']
 
 Flags: configs/export.yaml (each key documented there) and docs/deployment.md. Exits 1 when
-the parity check fails, 2 on a bad checkpoint/config/provider.
+the parity check fails, 2 on a bad checkpoint/config/provider, 3 when the exporter or
+onnx.checker fails (no model is written).
 """
 
 import sys
@@ -16,7 +17,7 @@ from omegaconf.errors import MissingMandatoryValue
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="export")
 def main(cfg: DictConfig) -> None:
-    from depthnet.export import ModelInputError, ParityError, ProviderUnavailableError, run_export
+    from depthnet.export import ExportError, ModelInputError, ParityError, ProviderUnavailableError, run_export
 
     try:
         run_export(cfg)
@@ -26,6 +27,9 @@ def main(cfg: DictConfig) -> None:
     except ParityError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(1)
+    except ExportError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(3)
     except (FileNotFoundError, ValueError, ModelInputError, ProviderUnavailableError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

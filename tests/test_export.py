@@ -149,6 +149,69 @@ def test_embedded_preprocessing_and_correction(b0, tmp_path):
         assert np.abs(got - ref.numpy()).max() <= 1e-3
 
 
+def test_in_graph_resizing_model_takes_frames_with_a_side_of_16_px_or_less(b0, tmp_path):
+    """The graph rounds each side to the nearest multiple of 32, which is 0 for sides <= 16:
+    such frames are resized on the host to 32 first, like `fit_size`, and the depth comes back
+    at the frame's size."""
+    model, ckpt = b0
+    out = tmp_path / "frame.onnx"
+    run_export(export_cfg(f"ckpt_path={ckpt}", f"output={out}", "embed_preprocessing=true", "resize_to_multiple=true",
+                          "parity.sizes=[[64,96]]"), echo=lambda s: None)
+    onnx_model = OnnxDepthModel(out)
+    frame = np.random.default_rng(0).integers(0, 256, (16, 96, 3), dtype=np.uint8)
+    assert onnx_model.model_size(16, 96) == (32, 96) and onnx_model.model_size(17, 96) == (17, 96)
+    depth = onnx_model.predict(frame)
+    assert depth.shape == (16, 96) and np.isfinite(depth).all() and (depth > 0).all()
+
+
+def test_corrupt_onnx_file_is_a_clear_model_error(fp32_export, tmp_path):
+    out, _, _ = fp32_export
+    truncated = tmp_path / "truncated.onnx"
+    truncated.write_bytes(out.read_bytes()[:100_000])
+    text = tmp_path / "text.onnx"
+    text.write_text("not a model")
+    for path in (truncated, text):
+        with pytest.raises(ModelInputError, match=f"{path}: cannot load as an ONNX model"):
+            OnnxDepthModel(path)
+
+
+def test_unknown_precision_fails_before_the_export(b0, tmp_path):
+    _, ckpt = b0
+    out = tmp_path / "m.onnx"
+    with pytest.raises(ValueError, match=r"precisions: unknown \['int4'\]"):
+        run_export(export_cfg(f"ckpt_path={ckpt}", f"output={out}", "precisions=[fp16,int4]"), echo=lambda s: None)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_failed_check_leaves_no_model_behind(b0, tmp_path, monkeypatch):
+    import onnx
+
+    import depthnet.export as export_module
+
+    def broken_check(path):
+        raise onnx.checker.ValidationError("simulated checker failure")
+
+    monkeypatch.setattr(export_module, "check_onnx", broken_check)
+    _, ckpt = b0
+    out = tmp_path / "m.onnx"
+    with pytest.raises(export_module.ExportError, match="simulated checker failure"):
+        run_export(export_cfg(f"ckpt_path={ckpt}", f"output={out}"), echo=lambda s: None)
+    assert list(tmp_path.iterdir()) == []  # neither m.onnx nor m.onnx.tmp
+
+
+def test_calibration_frames_are_the_unaugmented_train_frames():
+    """int8_static calibrates on full camera frames: the train split without its augmentation
+    (random flip, colour jitter, CutDepth) reads the same image every time."""
+    from depthnet.data import build_dataset
+
+    data_cfg = export_cfg("ckpt_path=x").data
+    plain = build_dataset(data_cfg, "train", augment=False)
+    first = plain[0]["image"]
+    assert torch.equal(first, plain[0]["image"]) and tuple(first.shape[-2:]) == (480, 640)
+    augmented = build_dataset(data_cfg, "train")
+    assert any(not torch.equal(augmented[0]["image"], first) for _ in range(4))
+
+
 def test_parity_failure_raises_and_keeps_model(b0, tmp_path):
     _, ckpt = b0
     out = tmp_path / "m.onnx"

@@ -331,6 +331,22 @@ def test_bad_boxes_lines_name_file_and_line(tmp_path, line, message):
     assert f"{path}:2" in str(err.value)
 
 
+@pytest.mark.parametrize("option, value", [
+    ("--focal", "0"), ("--camera-height", "-1.5"), ("--fps", "0"), ("--box-tolerance", "-0.1"),
+    ("--max-frames", "-1"), ("--pitch", "nan"), ("--depth-range", "inf"), ("--threads", "1.5"),
+])
+def test_out_of_range_options_are_usage_errors(models, option, value, capsys):
+    plain, _ = models
+    with pytest.raises(SystemExit) as exit_info:
+        cli_main(["--model", str(plain), "--source", "synthetic", option, value])
+    assert exit_info.value.code == 2 and option in capsys.readouterr().err
+
+
+def test_null_label_reads_as_object(tmp_path):
+    path = write_boxes(tmp_path / "boxes.jsonl", [{"frame": 0, "boxes": [{"x1": 1, "y1": 2, "x2": 3, "y2": 4, "label": None}]}])
+    assert BoxIndex.load(path).lookup(0, None)[0].label == "object"
+
+
 def test_model_without_depthnet_metadata_is_refused(tmp_path):
     path = tmp_path / "other.onnx"
     with warnings.catch_warnings():  # the legacy exporter's deprecation notice (torch >= 2.9)

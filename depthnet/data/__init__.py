@@ -71,8 +71,11 @@ def _to_dict(cfg: Any) -> dict[str, Any]:
     raise TypeError(f"data config must be a mapping or DictConfig, got {type(cfg).__name__}")
 
 
-def build_dataset(cfg: Any, split: str) -> Dataset:
-    """The dataset described by the ``data`` config for `split` ("train", "val" or "test")."""
+def build_dataset(cfg: Any, split: str, *, augment: bool = True) -> Dataset:
+    """The dataset described by the ``data`` config for `split` ("train", "val" or "test").
+
+    The train split applies ``data.augment`` (random crop, rotation, flip, colour, CutDepth)
+    unless ``augment=False``: int8 calibration, for one, wants the camera's full frames."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     d = _to_dict(cfg)
@@ -82,8 +85,8 @@ def build_dataset(cfg: Any, split: str) -> Dataset:
     for key in _REQUIRED.get(name, ()):
         if d.get(key) in (None, "???", ""):
             raise ValueError(f"data.{key} must be set for dataset {name!r} (e.g. data.{key}=/path/to/data)")
-    augment = build_augment(d.get("augment"), float(d.get("max_depth", 10.0))) if split == "train" else None
-    return _BUILDERS[name](d, split, augment)
+    pipeline = build_augment(d.get("augment"), float(d.get("max_depth", 10.0))) if split == "train" and augment else None
+    return _BUILDERS[name](d, split, pipeline)
 
 
 __all__ = [
