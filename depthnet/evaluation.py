@@ -114,9 +114,13 @@ def run_inference(
         ).float().cpu()
         for b, name in enumerate(names):
             pred, gt = preds[b, 0].numpy(), gts[b, 0].numpy()
-            m = acc.update(pred, gt)
+            m = acc.update(pred, gt)  # replaces non-finite values as the protocol says, and counts the image
+            bad = int((~np.isfinite(pred)).sum())
+            if bad:  # the same replacement for the saved predictions, figures and read-outs
+                pred = np.nan_to_num(pred, nan=min_depth, posinf=max_depth, neginf=min_depth)
             row = {"index": index, "name": name, **({k: m[k] for k in METRIC_KEYS} if m else {k: None for k in METRIC_KEYS})}
-            row["status"] = "ok" if m else ("nonfinite" if not np.isfinite(pred).all() else "no_valid_pixel")
+            row["status"] = ("ok" if not bad else "nonfinite_replaced") if m else "no_valid_pixel"
+            row["nonfinite_values"] = bad
             per_image.append(row)
             if save_predictions and out_dir is not None:
                 save_depth_png(out_dir / "predictions" / f"{name}.png", pred)
@@ -141,7 +145,8 @@ def run_inference(
             index += 1
     metrics = acc.compute()
     if metrics["nonfinite"]:
-        log.warning("%s: %d image(s) had non-finite predictions; counted, not averaged", desc, metrics["nonfinite"])
+        log.warning("%s: %d image(s) had non-finite predictions, replaced as the protocol says (inf -> max, nan -> min) "
+                    "and averaged", desc, metrics["nonfinite"])
     return {
         "metrics": metrics,
         "per_image": per_image,
@@ -154,10 +159,29 @@ def run_inference(
 def write_per_image_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["index", "name", *METRIC_KEYS, "status"])
+        w = csv.DictWriter(f, fieldnames=["index", "name", *METRIC_KEYS, "status", "nonfinite_values"])
         w.writeheader()
         for r in rows:
             w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def protocol_dataset(data_cfg: Mapping[str, Any], split: str) -> str:
+    """The ground truth a run was scored on, in the words of the published rows
+    (`depthnet.tables.NYU_EIGEN_PROTOCOL`), so the table flags only real differences.
+
+    The 654 Eigen test images with the raw Kinect depth (BTS layout from the official split, or
+    the labeled .mat with ``depth: raw``) are the published protocol; the in-painted depth of the
+    labeled .mat and DenseDepth's repackaging are named as such; anything else by config name.
+    """
+    name = str(data_cfg.get("name", "dataset"))
+    if split == "test":
+        if name == "nyu" or (name == "nyu_mat" and data_cfg.get("depth", "raw") == "raw"):
+            return "NYU Depth V2 (Eigen test split)"
+        if name == "nyu_mat":
+            return "NYU Depth V2 (Eigen test split, in-painted depth)"
+        if name == "nyu_densedepth":
+            return "NYU Depth V2 (Eigen test split, DenseDepth package)"
+    return f"{name} ({split} split)"
 
 
 def _protocol(ev: Mapping[str, Any], dataset_name: str, metrics: Mapping[str, Any], ckpt: str, split: str) -> dict[str, Any]:
@@ -165,7 +189,7 @@ def _protocol(ev: Mapping[str, Any], dataset_name: str, metrics: Mapping[str, An
         "dataset": dataset_name,
         "split": split,
         "num_images": metrics["num_images"],
-        "skipped": metrics["skipped_no_valid"] + metrics["nonfinite"],
+        "skipped": metrics["skipped_no_valid"],
         "skipped_no_valid": metrics["skipped_no_valid"],
         "nonfinite": metrics["nonfinite"],
         "crop": ev["crop"],
@@ -331,7 +355,7 @@ def evaluate(cfg) -> list[dict[str, Any]]:
         raise ValueError(f"eval.batch_size must be >= 1, got {ev['batch_size']}")
     out_root = Path(cfg.paths.output_dir if ev.get("out_dir") is None else ev["out_dir"])
     dataset = build_dataset(cfg.data, ev["split"])
-    dataset_name = str(cfg.data.get("name", "dataset"))
+    dataset_name = protocol_dataset(cfg.data, ev["split"])
     targets = None
     if ev.get("targets") == "synthetic":
         targets = synthetic_targets(dataset)

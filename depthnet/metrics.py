@@ -127,9 +127,12 @@ def compute_depth_metrics(
 class DepthMetricAccumulator:
     """Running mean of per-image metrics, kept as sums so ranks can be all-reduced.
 
-    Images with no valid pixel are skipped and counted (``skipped_no_valid``); images whose
-    prediction is non-finite inside the valid region are counted (``nonfinite``) and not
-    averaged. `compute` never returns NaN: with no image counted, the metrics are None.
+    Images with no valid pixel are skipped and counted (``skipped_no_valid``). Non-finite
+    predicted values are replaced as the GLPDepth/BTS evaluation does (REFERENCE §4: +inf ->
+    max_depth, nan and -inf -> min_depth) and the image is averaged like any other; the images
+    that needed it are counted (``nonfinite``), so a model that emits NaNs is reported, and can
+    neither drop its worst images from the mean nor be scored on fewer images.
+    `compute` never returns NaN: with no image counted, the metrics are None.
     """
 
     def __init__(self, *, min_depth: float = NYU_MIN_DEPTH, max_depth: float = NYU_MAX_DEPTH, crop: str | None = "eigen") -> None:
@@ -144,14 +147,12 @@ class DepthMetricAccumulator:
         self.nonfinite = 0
 
     def update(self, pred, gt) -> dict[str, float] | None:
-        """Add one image; returns its metrics (None if it was skipped)."""
-        try:
-            m = compute_depth_metrics(pred, gt, min_depth=self.min_depth, max_depth=self.max_depth, crop=self.crop)
-        except ValueError as e:
-            if "non-finite" not in str(e):
-                raise
+        """Add one image; returns its metrics (None if it was skipped: no valid pixel)."""
+        pred = np.asarray(pred.detach().cpu() if hasattr(pred, "detach") else pred)
+        if not np.isfinite(pred).all():
             self.nonfinite += 1
-            return None
+            pred = np.nan_to_num(pred, nan=self.min_depth, posinf=self.max_depth, neginf=self.min_depth)
+        m = compute_depth_metrics(pred, gt, min_depth=self.min_depth, max_depth=self.max_depth, crop=self.crop)
         if m is None:
             self.skipped_no_valid += 1
             return None

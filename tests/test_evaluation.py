@@ -93,13 +93,16 @@ def test_flip_tta_averages_with_the_mirrored_prediction():
     assert abs(plain["rmse"] - tta["rmse"]) > 1e-3
 
 
-def test_empty_images_are_skipped_and_nonfinite_counted():
+def test_empty_images_are_skipped_and_nonfinite_replaced_and_counted():
     res = run_inference(Oracle(), DepthInImage(empty_index=1), **COMMON)
     assert res["metrics"]["num_images"] == 2 and res["metrics"]["skipped_no_valid"] == 1
     assert [r["status"] for r in res["per_image"]] == ["ok", "no_valid_pixel", "ok"]
+    clean = run_inference(Oracle(), DepthInImage(), **COMMON)
     res = run_inference(Oracle(nan=True), DepthInImage(), **COMMON)
-    assert res["metrics"]["nonfinite"] == 3 and res["metrics"]["num_images"] == 0
-    assert res["metrics"]["abs_rel"] is None
+    # one NaN pixel per image, replaced by min_depth: every image stays in the mean, a bit worse
+    assert res["metrics"]["nonfinite"] == 3 and res["metrics"]["num_images"] == 3
+    assert [(r["status"], r["nonfinite_values"]) for r in res["per_image"]] == [("nonfinite_replaced", 1)] * 3
+    assert res["metrics"]["abs_rel"] > clean["metrics"]["abs_rel"] + 1e-6
 
 
 def test_bad_inputs_are_refused():
@@ -175,7 +178,7 @@ def test_evaluate_end_to_end_on_synthetic_scenes(tmp_path, b0_checkpoint):
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["metrics"] == res["metrics"] and saved["params"] == 6_902_119
     p = saved["protocol"]
-    assert p["num_images"] == 3 and p["crop"] is None and p["tta"] == "none" and p["dataset"] == "synthetic"
+    assert p["num_images"] == 3 and p["crop"] is None and p["tta"] == "none" and p["dataset"] == "synthetic (test split)"
     assert p["checkpoint"] == str(b0_checkpoint) and saved["model"] == "depthnet_b0"
     assert all(0 <= saved["metrics"][k] <= 1 for k in ("d1", "d2", "d3"))
     table = (tmp_path / "table.md").read_text()
@@ -239,3 +242,28 @@ def test_correction_known_answer_with_oracle():
     corrected = run_inference(Oracle(), DepthInImage(), **COMMON, correction=LinearCorrection(0.0, 1.1))["metrics"]
     for k in ("rmse", "abs_rel", "silog"):
         assert corrected[k] == pytest.approx(scaled[k], rel=1e-5)
+
+
+def test_protocol_dataset_names_the_published_ground_truth_only_for_it():
+    """A run on the 654 raw-depth Eigen test images carries the published rows' dataset name,
+    so the table notes no difference for them; in-painted or repackaged ground truth does."""
+    from depthnet import tables
+    from depthnet.evaluation import protocol_dataset
+
+    published = tables.NYU_EIGEN_PROTOCOL["dataset"]
+    assert protocol_dataset({"name": "nyu"}, "test") == published
+    assert protocol_dataset({"name": "nyu_mat", "depth": "raw"}, "test") == published
+    assert protocol_dataset({"name": "nyu_mat", "depth": "filled"}, "test") != published
+    assert protocol_dataset({"name": "nyu_densedepth"}, "test") != published
+    assert protocol_dataset({"name": "nyu"}, "val") != published
+
+    def row(dataset):
+        protocol = dict(tables.NYU_EIGEN_PROTOCOL, dataset=dataset, tta="none", checkpoint="c.pt")
+        return {"name": "ours", "params": 1, "metrics": {k: 0.1 for k in tables.METRIC_KEYS}, "protocol": protocol}
+
+    def dataset_notes(dataset):
+        table = tables.build_table([row(dataset), *tables.PUBLISHED])
+        return [n for n in table.notes if "dataset=" in n]
+
+    assert dataset_notes(protocol_dataset({"name": "nyu"}, "test")) == []
+    assert dataset_notes(protocol_dataset({"name": "nyu_mat", "depth": "filled"}, "test"))

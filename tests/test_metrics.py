@@ -107,14 +107,19 @@ def test_accumulator_mean_of_per_image_values():
     assert acc.compute()["rmse"] is None and acc.compute()["num_images"] == 0
 
 
-def test_nonfinite_predictions_counted_not_averaged():
+def test_nonfinite_predictions_replaced_as_the_protocol_says_and_counted():
+    """REFERENCE §4: pred inf -> max depth, nan -> min depth; the image stays in the mean."""
     acc = DepthMetricAccumulator(crop=None)
     bad = PRED.copy()
-    bad[0, 0] = np.nan
-    assert acc.update(bad, GT) is None
+    bad[0, 0], bad[1, 0] = np.nan, np.inf
+    got = acc.update(bad, GT)
+    replaced = PRED.copy()
+    replaced[0, 0], replaced[1, 0] = 1e-3, 10.0
+    assert got == compute_depth_metrics(replaced, GT, crop=None)
     acc.update(PRED, GT)
     out = acc.compute()
-    assert out["nonfinite"] == 1 and out["num_images"] == 1 and not math.isnan(out["abs_rel"])
+    assert out["nonfinite"] == 1 and out["num_images"] == 2
+    assert out["abs_rel"] == pytest.approx((got["abs_rel"] + compute_depth_metrics(PRED, GT, crop=None)["abs_rel"]) / 2)
 
 
 def test_shape_mismatch_is_refused():
