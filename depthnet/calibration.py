@@ -108,6 +108,11 @@ class LinearCorrection:
             if name not in doc:
                 raise ValueError(f"{path}: missing required field '{name}'")
             value = doc[name]
+            if isinstance(value, str):  # YAML 1.1 (PyYAML) reads a hand-written 1e-3 as a string
+                try:
+                    value = float(value)
+                except ValueError:
+                    pass
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"{path}: field '{name}' must be a finite number, got {value!r}")
             values[name] = float(value)
@@ -200,8 +205,9 @@ def _validate(predicted, measured) -> tuple[np.ndarray, np.ndarray]:
         bad = np.flatnonzero(~np.isfinite(arr))
         if bad.size:
             raise ValueError(f"{name} has {bad.size} non-finite value(s) (NaN/inf), first at index {bad[0]}")
-    if np.unique(x).size < 2:
-        raise ValueError("degenerate calibration: need at least 2 distinct predicted values")
+    spread = float(np.ptp(x))
+    if spread <= 1e-9 * max(1.0, float(np.abs(x).max())):  # equal up to rounding: the slope would be noise
+        raise ValueError(f"degenerate calibration: need at least 2 distinct predicted values (spread {spread:.3g} m)")
     return x, y
 
 

@@ -18,13 +18,13 @@ depth.
 from __future__ import annotations
 
 import math
-from typing import Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
 from depthnet.arrays import as_hw
 
-from depthnet.scale import absolute_relative_error, coefficient_of_variation
+from depthnet.scale import coefficient_of_variation
 
 PAPER_FOCAL_PX = 700.819  # papers/000, l_f
 PAPER_IMAGE_WIDTH = 640  # papers/000, W (W/2 = 320)
@@ -161,51 +161,111 @@ def _fmt(value, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
 
-def static_target_table(records: Iterable) -> tuple[list[dict], str]:
-    """Static-target evaluation (papers/002 Table 1).
+def static_target_table(records: Iterable, bin_width: float | None = 0.25) -> tuple[list[dict], str]:
+    """Static-target evaluation (papers/002 Table 1: one target at a fixed distance, observed
+    over a sequence of frames).
 
     ``records``: mappings (or objects) with ``true_distance`` (m), ``estimate`` (m, None when
-    the frame gave no read-out) and optionally ``scale``. Per true distance: n (frames with an
-    estimate), n_missing, mean estimate, ARE = mean |est - true| / true (a fraction), CV of the
-    estimate and of the scale (percent, population std). Returns (rows, markdown).
+    the frame gave no read-out) and optionally ``target`` (a label naming the physical target)
+    and ``scale``. Records are grouped by ``target`` when given, else by the true distance
+    rounded to ``bin_width`` metres (None: exact values; a truth taken from ground-truth
+    read-outs differs in every frame, so exact grouping would give one row per frame). Per
+    group: n (frames with an estimate), n_missing, mean true distance, mean estimate, ARE =
+    mean |est - true| / true over the frames (papers/002 eq. 9, a fraction), CV of the estimate
+    (percent, population std; computed on est / true, which is the paper's CV of the estimate
+    when the truth is fixed and stays meaningful within a bin) and CV of the scale; CVs need at
+    least 2 frames. A last row "all" pools every record (ARE; no CV across targets).
+    Returns (rows, markdown).
     """
-    groups: dict[float, dict[str, list]] = {}
+    groups: dict[Any, dict[str, list]] = {}
     for rec in records:
         true = _get(rec, "true_distance")
         if true is None or not math.isfinite(float(true)) or float(true) <= 0:
             raise ValueError(f"record needs a positive true_distance, got {true!r}")
-        g = groups.setdefault(float(true), {"est": [], "scale": [], "missing": 0})
+        true = float(true)
+        label = _get(rec, "target")
+        if label is not None:
+            key = (0, str(label))
+        elif bin_width:
+            key = (1, round(round(true / bin_width) * bin_width, 6))
+        else:
+            key = (1, true)
+        g = groups.setdefault(key, {"true": [], "est": [], "scale": [], "missing": 0})
         est = _get(rec, "estimate")
         if est is None or not math.isfinite(float(est)):
             g["missing"] += 1
         else:
+            g["true"].append(true)
             g["est"].append(float(est))
         scale = _get(rec, "scale")
         if scale is not None and math.isfinite(float(scale)):
             g["scale"].append(float(scale))
 
-    rows = []
-    for true in sorted(groups):
-        g = groups[true]
-        rows.append(
-            {
-                "true_distance": true,
-                "n": len(g["est"]),
-                "n_missing": g["missing"],
-                "mean_estimate": float(np.mean(g["est"])) if g["est"] else None,
-                "are": absolute_relative_error(g["est"], true),
-                "cv_estimate": coefficient_of_variation(g["est"]),
-                "cv_scale": coefficient_of_variation(g["scale"]),
-            }
-        )
+    def row(name, g, cv=True) -> dict:
+        t, e = np.asarray(g["true"], dtype=np.float64), np.asarray(g["est"], dtype=np.float64)
+        return {
+            "target": name,
+            "true_distance": float(t.mean()) if t.size else None,
+            "n": int(e.size),
+            "n_missing": g["missing"],
+            "mean_estimate": float(e.mean()) if e.size else None,
+            "are": float(np.mean(np.abs(e - t) / t)) if e.size else None,
+            "cv_estimate": coefficient_of_variation(e / t) if cv and e.size else None,
+            "cv_scale": coefficient_of_variation(g["scale"]) if cv else None,
+        }
+
+    rows = [row(key[1] if key[0] == 0 else f"{key[1]:g} m", groups[key]) for key in sorted(groups)]
+    if len(rows) > 1:
+        pooled = {"true": [], "est": [], "scale": [], "missing": 0}
+        for g in groups.values():
+            pooled["true"] += g["true"]
+            pooled["est"] += g["est"]
+            pooled["missing"] += g["missing"]
+        rows.append(row("all", pooled, cv=False))
     lines = [
-        "| true distance (m) | n | missing | mean estimate (m) | ARE (%) | CV estimate (%) | CV scale (%) |",
-        "|---|---|---|---|---|---|---|",
+        "| target | mean true distance (m) | n | missing | mean estimate (m) | ARE (%) | CV estimate (%) | CV scale (%) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         are = None if r["are"] is None else 100.0 * r["are"]
         lines.append(
-            f"| {r['true_distance']:g} | {r['n']} | {r['n_missing']} | {_fmt(r['mean_estimate'], '.3f')} | "
+            f"| {r['target']} | {_fmt(r['true_distance'], '.3f')} | {r['n']} | {r['n_missing']} | {_fmt(r['mean_estimate'], '.3f')} | "
             f"{_fmt(are, '.1f')} | {_fmt(r['cv_estimate'], '.1f')} | {_fmt(r['cv_scale'], '.1f')} |"
         )
-    return rows, "\n".join(lines) + "\n"
+    grouping = "target label" if any(k[0] == 0 for k in groups) else (f"true distance in {bin_width:g} m bins" if bin_width else "exact true distance")
+    return rows, "\n".join(lines) + f"\n\nGrouped by {grouping}; ARE and CV as in papers/002 (CV over >= 2 frames).\n"
+
+
+def paired_box_distances(pred, gt, box, true_distance: float | None = None) -> dict[str, tuple[float, float] | None]:
+    """(true, estimate) for every read-out method in `BOX_METHODS` at one box.
+
+    With a measured ``true_distance`` the estimate is the plain read-out of `pred`. Without
+    one the truth is the same read-out of the ground truth `gt`, and the prediction is read
+    at the same samples: the 17-point pattern points, or the box pixels, that hold valid
+    ground truth (raw depth has holes; averaging the prediction over points the truth lacks
+    would compare different things). None for a method with nothing to read."""
+    p, g = _depth_2d(pred), _depth_2d(gt)
+    clipped = clip_box(box, g.shape)
+    out: dict[str, tuple[float, float] | None] = {m: None for m in BOX_METHODS}
+    if clipped is None:
+        return out
+    if true_distance is not None:
+        for m in BOX_METHODS:
+            est = box_distance(p, clipped, m)
+            out[m] = None if est is None else (float(true_distance), est)
+        return out
+    pts = seventeen_point_pattern(clipped)
+    gv = np.asarray(g[pts[:, 1], pts[:, 0]], dtype=np.float64)
+    pv = np.asarray(p[pts[:, 1], pts[:, 0]], dtype=np.float64)
+    ok = np.isfinite(gv) & (gv > 0) & np.isfinite(pv) & (pv > 0)
+    if ok.any():
+        out["17pt"] = (float(gv[ok].mean()), float(pv[ok].mean()))
+    x1, y1, x2, y2 = _pixel_range(clipped)
+    gb = np.asarray(g[y1:y2, x1:x2], dtype=np.float64)
+    pb = np.asarray(p[y1:y2, x1:x2], dtype=np.float64)
+    ok = np.isfinite(gb) & (gb > 0) & np.isfinite(pb) & (pb > 0)
+    if ok.any():
+        gs, ps = _stats(gb[ok]), _stats(pb[ok])
+        for m in ("d_min", "d_avg", "d_median"):
+            out[m] = (gs[m], ps[m])
+    return out

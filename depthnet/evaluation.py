@@ -132,16 +132,7 @@ def run_inference(
                 error_pred.append(pred[::error_stride, ::error_stride].copy())
                 error_gt.append(masked_gt[::error_stride, ::error_stride].copy())
             if targets and name in targets:
-                from depthnet.distance import box_distance
-
-                for t in targets[name]:
-                    true = t.get("true_distance")
-                    if true is None:
-                        true = box_distance(gt, t["box"])
-                    if true is not None:
-                        target_records.append(
-                            {"name": name, "true_distance": float(true), "estimate": box_distance(pred, t["box"])}
-                        )
+                target_records.extend(target_records_for(name, pred, gt, targets[name]))
             index += 1
     metrics = acc.compute()
     if metrics["nonfinite"]:
@@ -184,6 +175,44 @@ def protocol_dataset(data_cfg: Mapping[str, Any], split: str) -> str:
     return f"{name} ({split} split)"
 
 
+def target_records_for(name: str, pred: np.ndarray, gt: np.ndarray, targets: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Static-target records of one image: the 17-point distance as ``estimate`` against
+    ``true_distance`` (measured, else the ground-truth read-out at the same samples; see
+    `depthnet.distance.paired_box_distances`), and every read-out method's (true, estimate)
+    pair under ``distances`` (papers/001 compares d_min and d_avg)."""
+    from depthnet.distance import paired_box_distances
+
+    records = []
+    for t in targets:
+        measured = t.get("true_distance")
+        pairs = paired_box_distances(pred, gt, t["box"], None if measured is None else float(measured))
+        if pairs["17pt"] is None and measured is None:
+            continue  # no valid ground truth under the box: no truth to compare with
+        true, est = pairs["17pt"] if pairs["17pt"] is not None else (float(measured), None)
+        rec = {"name": name, "true_distance": true, "estimate": est,
+               "distances": {m: (None if v is None else list(v)) for m, v in pairs.items()}}
+        if t.get("target") is not None:
+            rec["target"] = str(t["target"])
+        records.append(rec)
+    return records
+
+
+def distance_errors(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float | int | None]]:
+    """Per read-out method: RMSE (m) and ARE of the estimates against the truth, and n
+    (papers/001 reports the distance RMSE of d_min and d_avg per scenario)."""
+    from depthnet.distance import BOX_METHODS
+
+    out = {}
+    for m in BOX_METHODS:
+        pairs = np.asarray([r["distances"][m] for r in records if r["distances"].get(m) is not None], dtype=np.float64)
+        if pairs.size == 0:
+            out[m] = {"n": 0, "rmse": None, "are": None}
+            continue
+        err = pairs[:, 1] - pairs[:, 0]
+        out[m] = {"n": int(len(pairs)), "rmse": float(np.sqrt(np.mean(err**2))), "are": float(np.mean(np.abs(err) / pairs[:, 0]))}
+    return out
+
+
 def _protocol(ev: Mapping[str, Any], dataset_name: str, metrics: Mapping[str, Any], ckpt: str, split: str) -> dict[str, Any]:
     return {
         "dataset": dataset_name,
@@ -210,6 +239,20 @@ def scenario_table(rows: Sequence[Mapping[str, Any]]) -> str:
         vals = " | ".join("-" if r["metrics"][k] is None else f"{r['metrics'][k]:.3f}" for k in METRIC_KEYS)
         params = ", ".join(f"{k}={v}" for k, v in r["params"].items()) or "-"
         lines.append(f"| {r['scenario']} | {params} | {vals} |")
+    if any("distance_errors" in r for r in rows):
+        from depthnet.distance import BOX_METHODS
+
+        lines += ["", "Distance error at the static targets (RMSE in m / ARE in %, papers/001):", "",
+                  "| scenario | n | " + " | ".join(f"{m} RMSE | {m} ARE" for m in BOX_METHODS) + " |",
+                  "|" + "---|" * (2 + 2 * len(BOX_METHODS))]
+        for r in rows:
+            errs = r.get("distance_errors") or {}
+            cells = []
+            for m in BOX_METHODS:
+                e = errs.get(m) or {}
+                cells += ["-" if e.get("rmse") is None else f"{e['rmse']:.3f}", "-" if e.get("are") is None else f"{100 * e['are']:.1f}"]
+            n = (errs.get("17pt") or {}).get("n", 0)
+            lines.append(f"| {r['scenario']} | {n} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -262,25 +305,36 @@ def evaluate_checkpoint(ckpt_path: str, dataset: Dataset, ev: Mapping[str, Any],
 
         rows, md = static_target_table(out["target_records"])
         result["static_targets"] = rows
+        result["distance_errors"] = distance_errors(out["target_records"])
         (out_dir / "static_targets.md").write_text(md)
-        # predicted vs measured distances: the input of `python -m depthnet.calibration fit --pairs`
-        with open(out_dir / "distance_pairs.csv", "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["predicted", "measured", "name"])
-            for r in out["target_records"]:
-                if r["estimate"] is not None:
-                    w.writerow([f"{r['estimate']:.4f}", f"{r['true_distance']:.4f}", r["name"]])
+        if common["correction"] is None:
+            # predicted vs measured distances: the input of `python -m depthnet.calibration fit --pairs`
+            with open(out_dir / "distance_pairs.csv", "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["predicted", "measured", "name"])
+                for r in out["target_records"]:
+                    if r["estimate"] is not None:
+                        w.writerow([f"{r['estimate']:.4f}", f"{r['true_distance']:.4f}", r["name"]])
+        else:  # a fit on corrected estimates would compose two corrections
+            log.info("distance_pairs.csv not written: eval.calibration is set, so the estimates are already corrected; "
+                     "fit from an evaluation without it")
     if ev["sensitivity"]:
-        result["sensitivity"] = run_sensitivity(model, dataset, ev, common, out_dir, metrics)
+        result["sensitivity"] = run_sensitivity(model, dataset, ev, common, out_dir, metrics, targets,
+                                                out["target_records"] if targets else None)
     (out_dir / "results.json").write_text(json.dumps(result, indent=2))
     return result
 
 
-def run_sensitivity(model, dataset, ev, common, out_dir: Path, normal_metrics) -> list[dict[str, Any]]:
-    """Metrics per perturbation scenario (normal, grayscale, blur, brightness, occlusion; papers/001)."""
+def run_sensitivity(model, dataset, ev, common, out_dir: Path, normal_metrics, targets=None,
+                    normal_records=None) -> list[dict[str, Any]]:
+    """Metrics per perturbation scenario (normal, grayscale, blur, brightness, occlusion;
+    papers/001), and with ``eval.targets`` the distance error (RMSE, ARE) of every read-out
+    method per scenario, which is what papers/001 tabulates for d_min and d_avg."""
     from depthnet.data.perturb import SCENARIOS
 
     rows = [{"scenario": "normal", "params": {}, "metrics": {k: normal_metrics[k] for k in METRIC_KEYS}}]
+    if normal_records is not None:
+        rows[0]["distance_errors"] = distance_errors(normal_records)
     for name in ev["sensitivity_scenarios"]:
         if name == "normal":
             continue
@@ -288,8 +342,10 @@ def run_sensitivity(model, dataset, ev, common, out_dir: Path, normal_metrics) -
             raise ValueError(f"eval.sensitivity_scenarios: unknown scenario {name!r}; known: {sorted(SCENARIOS)}")
         params = dict(SCENARIOS[name][1])
         params.update(dict(ev.get("sensitivity_params", {}).get(name, {}) or {}))
-        res = run_inference(model, PerturbedDataset(dataset, name, params), **common, desc=f"sensitivity {name}")
+        res = run_inference(model, PerturbedDataset(dataset, name, params), **common, targets=targets, desc=f"sensitivity {name}")
         rows.append({"scenario": name, "params": params, "metrics": {k: res["metrics"][k] for k in METRIC_KEYS}})
+        if targets:
+            rows[-1]["distance_errors"] = distance_errors(res["target_records"])
     (out_dir / "sensitivity.json").write_text(json.dumps(rows, indent=2))
     md = scenario_table(rows)
     (out_dir / "sensitivity.md").write_text(md)
@@ -304,7 +360,8 @@ def run_sensitivity(model, dataset, ev, common, out_dir: Path, normal_metrics) -
 
 def load_targets(path: str | Path) -> dict[str, list[dict[str, Any]]]:
     """Static targets as JSON lines ``{"name": <sample name>, "box": [x1, y1, x2, y2],
-    "true_distance": metres (optional: default the ground-truth 17-point read-out)}``."""
+    "true_distance": metres (optional: default the ground-truth read-out at the same samples),
+    "target": label (optional: groups the frames of one physical target in the table)}``."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"eval.targets: file not found: {path}")
@@ -317,7 +374,8 @@ def load_targets(path: str | Path) -> dict[str, list[dict[str, Any]]]:
             box = [float(v) for v in rec["box"]]
             if len(box) != 4:
                 raise ValueError("box needs 4 numbers")
-            targets.setdefault(str(rec["name"]), []).append({"box": box, "true_distance": rec.get("true_distance")})
+            targets.setdefault(str(rec["name"]), []).append(
+                {"box": box, "true_distance": rec.get("true_distance"), "target": rec.get("target")})
         except (ValueError, KeyError, TypeError) as e:
             raise ValueError(f"{path}:{lineno}: bad target line ({e}): {line[:80]}") from e
     return targets

@@ -292,9 +292,10 @@ def recover_scale(
 
 
 def coefficient_of_variation(values: Iterable[float | None]) -> float | None:
-    """std / mean * 100 (population std, ddof=0) of the non-None finite values; None if empty."""
+    """std / mean * 100 (population std, ddof=0) of the non-None finite values; None with fewer
+    than 2 (one frame has no spread to speak of: 0 % would read as perfectly consistent)."""
     arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=np.float64)
-    if arr.size == 0 or arr.mean() == 0:
+    if arr.size < 2 or arr.mean() == 0:
         return None
     return float(arr.std() / abs(arr.mean()) * 100.0)
 

@@ -82,6 +82,7 @@ def test_robust_fit_survives_outliers_least_squares_does_not():
         ([1.0, 2.0], [1.0], "length mismatch"),
         ([2.0, 2.0, 2.0], [1.0, 2.0, 3.0], "distinct"),
         ([1.0], [1.0], "distinct"),
+        ([1.0, 1.0 + 1e-13], [1.0, 2.0], "distinct"),  # equal up to rounding: a slope of 1e13 is noise
         ([1.0, np.nan, 3.0], [1.0, 2.0, 3.0], "non-finite"),
         ([1.0, 2.0, 3.0], [1.0, np.inf, 3.0], "non-finite"),
     ],
@@ -117,6 +118,14 @@ def test_yaml_round_trip(tmp_path):
     doc = yaml.safe_load(path.read_text())
     assert set(doc) == {"c_o", "c_s", "fitted_on", "n_points", "r2", "rmse_before", "rmse_after", "robust"}
     assert doc["fitted_on"] == "room A" and doc["n_points"] == 60 and doc["robust"] is False
+
+
+def test_hand_written_exponent_notation_is_read(tmp_path):
+    """PyYAML (YAML 1.1) reads ``1e-3`` (no dot) as a string; the file means a number."""
+    path = tmp_path / "calib.yaml"
+    path.write_text("c_o: 1e-3\nc_s: 1.02\n")
+    c = LinearCorrection.from_yaml(path)
+    assert (c.c_o, c.c_s) == (0.001, 1.02)
 
 
 @pytest.mark.parametrize(

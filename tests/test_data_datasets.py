@@ -243,3 +243,17 @@ def test_size_mismatch_names_both_files_and_empty_depth_is_allowed(tmp_path):
     (d / "rgb_00001.jpg").write_bytes(b"not a jpeg")
     with pytest.raises(DataError, match=r"cannot decode RGB file: .*rgb_00001\.jpg \(listed in .*list\.txt line 2\)"):
         ds[1]
+
+
+def test_depth_encoding_accepts_any_positive_number():
+    """`data.depth_scale: 1` (an int from YAML) or "0.001" means metres per PNG unit."""
+    from depthnet.data.pairs import DepthDecoder
+
+    raw = np.array([[0, 1500]], dtype=np.uint16)
+    for encoding in (1, 0.001, "0.001", 1e-3):
+        metres = DepthDecoder(encoding)(raw, "d.png")
+        assert metres.dtype == np.float32 and metres[0, 0] == 0
+        np.testing.assert_allclose(metres[0, 1], 1500 * float(encoding))
+    for bad in (0, -1, "cm", None, float("nan")):
+        with pytest.raises(ValueError, match="depth encoding"):
+            DepthDecoder(bad)

@@ -125,13 +125,43 @@ def test_static_target_table():
         {"true_distance": 4.5, "estimate": 5.4},
     ]
     rows, md = static_target_table(records)
-    assert [r["true_distance"] for r in rows] == [2.0, 4.5]
-    r2, r45 = rows
-    assert r2["n"] == 2 and r2["n_missing"] == 1
+    assert [r["target"] for r in rows] == ["2 m", "4.5 m", "all"]
+    r2, r45, pooled = rows
+    assert r2["true_distance"] == 2.0 and r2["n"] == 2 and r2["n_missing"] == 1
     assert r2["mean_estimate"] == pytest.approx(2.0)
     assert r2["are"] == pytest.approx(0.05)
     assert r2["cv_estimate"] == pytest.approx(0.1 / 2.0 * 100)
     assert r2["cv_scale"] == pytest.approx(0.1 / 1.1 * 100)
-    assert r45["are"] == pytest.approx(0.2) and r45["cv_estimate"] == 0.0 and r45["cv_scale"] is None
-    assert "| 2 | 2 | 1 | 2.000 | 5.0 | 5.0 | 9.1 |" in md
-    assert "| 4.5 | 1 | 0 | 5.400 | 20.0 | 0.0 | - |" in md
+    assert r45["are"] == pytest.approx(0.2) and r45["cv_estimate"] is None and r45["cv_scale"] is None  # one frame: no CV
+    assert pooled["n"] == 3 and pooled["n_missing"] == 1 and pooled["are"] == pytest.approx((0.05 + 0.05 + 0.2) / 3)
+    assert pooled["cv_estimate"] is None
+    assert "| 2 m | 2.000 | 2 | 1 | 2.000 | 5.0 | 5.0 | 9.1 |" in md
+    assert "| 4.5 m | 4.500 | 1 | 0 | 5.400 | 20.0 | - | - |" in md
+
+
+def test_static_target_table_groups_per_frame_truths_into_bins_or_by_label():
+    """Truths read from ground truth differ in every frame: they are binned (0.25 m), or grouped
+    by a target label, so the ARE and CV are over the frames of one target, not one frame."""
+    records = [{"true_distance": t, "estimate": 1.1 * t} for t in (1.98, 2.03, 2.07)]
+    records += [{"true_distance": 3.01, "estimate": 2.7}]
+    rows, _ = static_target_table(records)
+    assert [(r["target"], r["n"]) for r in rows] == [("2 m", 3), ("3 m", 1), ("all", 4)]
+    assert rows[0]["are"] == pytest.approx(0.1) and rows[0]["cv_estimate"] == pytest.approx(0.0, abs=1e-9)
+    assert len(static_target_table(records, bin_width=None)[0]) == 5  # exact values: 4 rows + all
+    labelled = [dict(r, target="chair") for r in records[:3]] + [dict(records[3], target="door")]
+    assert [r["target"] for r in static_target_table(labelled)[0]] == ["chair", "door", "all"]
+
+
+def test_paired_read_out_samples_the_prediction_where_the_truth_is_valid():
+    from depthnet.distance import paired_box_distances
+
+    gt = np.full((40, 40), 2.0)
+    gt[:, :20] = 0.0  # left half of the box: holes in the raw depth
+    pred = np.full((40, 40), 2.2)
+    pred[:, :20] = 9.0  # what the network says where the truth has nothing
+    pairs = paired_box_distances(pred, gt, (0, 0, 40, 40))
+    assert pairs["17pt"] == pytest.approx((2.0, 2.2)) and pairs["d_avg"] == pytest.approx((2.0, 2.2))
+    assert box_distance(pred, (0, 0, 40, 40)) > 2.2 + 1.0  # the unpaired read-out would mix in the 9 m half
+    measured = paired_box_distances(pred, gt, (0, 0, 40, 40), true_distance=2.5)
+    assert measured["17pt"] == (2.5, box_distance(pred, (0, 0, 40, 40)))
+    assert paired_box_distances(pred, gt, (50, 50, 60, 60))["17pt"] is None

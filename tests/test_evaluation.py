@@ -193,8 +193,15 @@ def test_evaluate_end_to_end_on_synthetic_scenes(tmp_path, b0_checkpoint):
     assert sens[0]["metrics"] == saved["metrics"]
     assert sens[1]["metrics"]["rmse"] != sens[0]["metrics"]["rmse"]  # the perturbation changed the input
     assert saved["static_targets"] and (tmp_path / "static_targets.md").exists()
+    assert saved["static_targets"][-1]["target"] == "all" and saved["static_targets"][-1]["n"] == 6
     pairs = (tmp_path / "distance_pairs.csv").read_text().splitlines()
     assert pairs[0] == "predicted,measured,name" and len(pairs) == 1 + 6  # 6 visible blocks in these 3 frames
+    # papers/001: the distance error of each read-out method per scenario
+    assert set(saved["distance_errors"]) == {"17pt", "d_min", "d_avg", "d_median"}
+    assert sens[0]["distance_errors"] == saved["distance_errors"] and saved["distance_errors"]["d_min"]["n"] == 6
+    assert all(r["distance_errors"]["17pt"]["rmse"] >= 0 for r in sens)
+    assert sens[2]["distance_errors"]["d_avg"]["rmse"] != sens[0]["distance_errors"]["d_avg"]["rmse"]  # blur
+    assert "Distance error at the static targets" in (tmp_path / "sensitivity.md").read_text()
 
 
 def test_evaluate_two_checkpoints_and_flip_tta(tmp_path, b0_checkpoint):
@@ -233,6 +240,11 @@ def test_evaluate_applies_calibration_yaml(tmp_path, b0_checkpoint):
                                                  f"eval.calibration={tmp_path / 'calib.yaml'}"]))[0]
     assert corr["protocol"]["calibration"].endswith("calib.yaml")
     assert corr["metrics"]["rmse"] != pytest.approx(plain["metrics"]["rmse"])
+    # with a correction active the read-outs are corrected: no distance_pairs.csv to refit from
+    targets = ["eval.targets=synthetic"]
+    evaluate(compose_eval(SMALL + base + targets + [f"ckpt_path={b0_checkpoint}", f"eval.out_dir={tmp_path / 'c'}",
+                                                    f"eval.calibration={tmp_path / 'calib.yaml'}"]))
+    assert (tmp_path / "c" / "static_targets.md").exists() and not (tmp_path / "c" / "distance_pairs.csv").exists()
 
 
 def test_correction_known_answer_with_oracle():

@@ -119,6 +119,7 @@ def test_scale_consistency_and_are():
     assert scale_consistency([1.0, 3.0]) == pytest.approx(50.0)  # std 1, mean 2
     assert scale_consistency([1.0, None, 3.0]) == pytest.approx(50.0)
     assert scale_consistency([]) is None
+    assert scale_consistency([2.0]) is None and scale_consistency([2.0, None]) is None  # one frame: no CV
     out = are_at_distances({2.0: [1.8, 2.2], 6.0: [7.2], 3.0: [None]})
     assert list(out) == [2.0, 3.0, 6.0]
     assert out[2.0] == pytest.approx(0.1) and out[6.0] == pytest.approx(0.2) and out[3.0] is None

@@ -16,6 +16,7 @@ when other scenes are added or removed. Sequence parts of one room (``bedroom_00
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import re
 import warnings
@@ -58,12 +59,14 @@ class DepthDecoder:
     """
 
     def __init__(self, encoding: str | float = "mm", u8_max: float = 10.0):
-        if isinstance(encoding, str) and encoding not in ("mm", "u8_scaled", "auto"):
-            try:
+        if not (isinstance(encoding, str) and encoding in ("mm", "u8_scaled", "auto")):
+            try:  # a number, also an int (depth_scale: 1) or a numeric string: metres per unit
                 encoding = float(encoding)
-            except ValueError:
+            except (TypeError, ValueError):
                 raise ValueError(f"unknown depth encoding {encoding!r}: use mm, u8_scaled, auto "
                                  f"or a number (metres per PNG unit)") from None
+            if isinstance(encoding, bool) or not math.isfinite(encoding) or encoding <= 0:
+                raise ValueError(f"depth encoding {encoding!r}: metres per PNG unit must be a positive number")
         self.encoding = encoding
         self.u8_max = float(u8_max)
 

@@ -2,7 +2,9 @@
 
 Scenarios (papers/001 §3.2): *normal* (unchanged), *grayscale*, Gaussian *blur*, high
 *brightness* and *occlusion*. The paper gives no parameter values; our defaults are in
-`SCENARIOS` (sigma 2 px at 640x480, brightness factor 1.5, an occluder over 10 % of the frame).
+`SCENARIOS` (sigma 2 px whatever the frame size - chosen for 640x480, so relatively stronger on
+smaller frames; pass ``sigma=`` to scale it - brightness factor 1.5, an occluder over 10 % of
+the frame).
 In the paper the occlusion scenario is a real object in front of the target; here it is a
 rectangle pasted into the frame (given, or drawn from a seed).
 
