@@ -16,6 +16,7 @@ defaults:
 task_name: train
 seed: 42
 resume: null            # RUN/checkpoints/last.pt of an interrupted run: continue exactly
+resume_allow_changes: false  # true: resume even if training keys differ from the checkpoint's config (warned, not exact)
 required: []            # config keys that must be set (not null); experiments list theirs, checked at start
 
 hydra:

@@ -145,6 +145,57 @@ def test_resume_refuses_a_weights_only_checkpoint(finished_run, tmp_path):
         _train(tmp_path, f"resume={run_dir / 'checkpoints' / 'best.pt'}")
 
 
+def test_interruption_during_validation_repeats_it_on_resume(tmp_path, monkeypatch):
+    """last.pt written while the step-3 validation ran is marked pending: the resumed run
+    validates step 3 before going on, so metrics.json matches an uninterrupted run's."""
+    real = loop.validate
+
+    def cut(run, step):
+        raise KeyboardInterrupt("simulated interruption during validation")
+
+    monkeypatch.setattr(loop, "validate", cut)
+    with pytest.raises(KeyboardInterrupt):
+        _train(tmp_path)
+    ckpt = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert ckpt["step"] == 3 and ckpt["data_state"]["pending_validation"] is True
+    monkeypatch.setattr(loop, "validate", real)
+    _train(tmp_path, f"resume={tmp_path / 'checkpoints' / 'last.pt'}")
+    assert [r["step"] for r in json.loads((tmp_path / "metrics.json").read_text())] == [3, 6]
+
+
+def test_epoch_end_checkpoint_holds_the_new_epoch_and_a_finished_run_is_not_revalidated(tmp_path):
+    """With 4 steps per epoch and last.pt every 2 steps, the in-epoch save at step 4 is followed
+    by the epoch-end save (epoch 1, batch 0), not skipped as a duplicate; resuming the finished
+    run adds no second record of its last step; resuming into a new directory carries best.pt."""
+    first = tmp_path / "first"
+    _train(first, "trainer.max_steps=4", "trainer.val_every_epochs=1")
+    ckpt = load_checkpoint(first / "checkpoints" / "last.pt")
+    assert ckpt["step"] == 4 and (ckpt["data_state"]["epoch"], ckpt["data_state"]["batches_in_epoch"]) == (1, 0)
+    records = [r["step"] for r in json.loads((first / "metrics.json").read_text())]
+    _train(first, "trainer.max_steps=4", "trainer.val_every_epochs=1", f"resume={first / 'checkpoints' / 'last.pt'}")
+    assert [r["step"] for r in json.loads((first / "metrics.json").read_text())] == records
+    second = tmp_path / "second"
+    _train(second, "trainer.max_steps=4", "trainer.val_every_epochs=1", f"resume={first / 'checkpoints' / 'last.pt'}")
+    assert load_checkpoint(second / "checkpoints" / "best.pt")["best_metric"] == load_checkpoint(first / "checkpoints" / "best.pt")["best_metric"]
+
+
+def test_resume_with_changed_training_keys_is_refused_unless_allowed(finished_run, tmp_path):
+    """A resume continues exactly only with the same overrides: a changed lr, seed or model
+    key is refused naming the key (the optimizer and schedule would keep the old values, the
+    data order would change), and continues with a warning under resume_allow_changes=true."""
+    run_dir, _ = finished_run
+    last = run_dir / "checkpoints" / "last.pt"
+    with pytest.raises(ValueError, match=r"optim\.lr: 0\.0005 -> 0\.001.*seed: 42 -> 7"):
+        _train(tmp_path / "a", f"resume={last}", "optim.lr=1e-3", "seed=7", "trainer.max_steps=8")
+    assert not (tmp_path / "a" / "checkpoints").exists()
+    summary = _train(tmp_path / "b", f"resume={last}", "trainer.max_steps=8", "resume_allow_changes=true",
+                     "trainer.ckpt_every_steps=1")
+    assert summary["steps"] == 8
+    # what may differ: where the run lives, logging, validation/checkpoint frequency, workers
+    assert loop.config_changes({"paths": {"output_dir": "x"}, "trainer": {"num_workers": 0, "epochs": 2}},
+                               {"paths": {"output_dir": "y"}, "trainer": {"num_workers": 4, "epochs": 3}}) == ["trainer.epochs: 2 -> 3"]
+
+
 # --------------------------------------------------------------------------- guards
 class _NaNAfter(torch.nn.Module):
     """Wraps the real loss; returns NaN on the calls listed in `bad` (1-based)."""
@@ -218,6 +269,16 @@ def test_nan_weights_are_never_written(tmp_path, monkeypatch):
         (["trainer.precision=16"], "trainer.precision"),
         (["trainer.monitor=accuracy"], "trainer.monitor"),
         (["resume=/nonexistent/last.pt"], "resume"),
+        (["optim.name=sgd"], "optim.name"),
+        (["optim.lr=-1"], "optim.lr"),
+        (["optim.weight_decay=-0.1"], "optim.weight_decay"),
+        (["sched.name=bogus"], "sched.name"),
+        (["sched.min_lr_ratio=-0.5"], "sched.min_lr_ratio"),  # would drive the lr negative
+        (["sched.warmup_start_factor=-1"], "sched.warmup_start_factor"),
+        (["sched=glpdepth", "sched.power=-1"], "sched.power"),
+        (["sched=one_cycle", "sched.div_factor=-1"], "sched.div_factor"),
+        (["loss.preset=bogus"], "loss.preset"),
+        (["trainer.device=tpu"], "trainer.device"),
     ],
 )
 def test_invalid_config_fails_at_start_naming_the_field(tmp_path, overrides, field):

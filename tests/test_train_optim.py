@@ -71,6 +71,9 @@ def test_schedule_endpoints(name):
         assert curve[total // 2] == pytest.approx(1.0)
         assert curve[total] == pytest.approx(0.3)
         assert min(curve) == pytest.approx(0.3)
+        if total == 1000:  # GLPDepth's fall, max(min, max - (max - min) (t / half - 1)^0.9), at lr 1e-4
+            for t, lr in ((600, 8.356e-5), (750, 6.249e-5), (900, 4.274e-5)):
+                assert 1e-4 * curve[t] == pytest.approx(lr, rel=1e-3)
 
 
 @pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "configs" / "sched").glob("*.yaml")),

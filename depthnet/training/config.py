@@ -86,3 +86,53 @@ def check_config(cfg: DictConfig, world_size: int = 1) -> None:
                               "set data.augment.crop_height/crop_width to a multiple of 32")
     if cfg.resume is not None and not Path(cfg.resume).is_file():
         raise ConfigError(f"resume: checkpoint not found: {cfg.resume}")
+    check_names_and_ranges(cfg)
+
+
+def _number(value, name: str, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+            hi_open: bool = False) -> None:
+    bad = isinstance(value, bool) or not isinstance(value, (int, float)) or value != value
+    if not bad and lo is not None:
+        bad = value <= lo if lo_open else value < lo
+    if not bad and hi is not None:
+        bad = value >= hi if hi_open else value > hi
+    if bad:
+        lo_s = "" if lo is None else f"{'>' if lo_open else '>='} {lo:g}"
+        hi_s = "" if hi is None else f"{'<' if hi_open else '<='} {hi:g}"
+        raise ConfigError(f"{name} must be a number {' and '.join(x for x in (lo_s, hi_s) if x)}, got {value!r}")
+
+
+def check_names_and_ranges(cfg: DictConfig) -> None:
+    """Names (optimizer, schedule, loss preset, dataset, device) and ranges (lr, weight decay,
+    schedule parameters: no negative learning rate can come out of them) checked before any
+    data is read or any network built."""
+    from depthnet.data import list_datasets
+    from depthnet.losses import LOSS_PRESETS
+    from depthnet.training.optim import OPTIMIZERS, SCHEDULES
+
+    o, sc = cfg.optim, cfg.sched
+    if o.name not in OPTIMIZERS:
+        raise ConfigError(f"optim.name: unknown optimizer {o.name!r}; expected one of {OPTIMIZERS}")
+    _number(o.lr, "optim.lr", 0, lo_open=True)
+    _number(o.weight_decay, "optim.weight_decay", 0)
+    _number(o.get("encoder_lr_mult", 1.0), "optim.encoder_lr_mult", 0, lo_open=True)
+    if sc.name not in SCHEDULES:
+        raise ConfigError(f"sched.name: unknown schedule {sc.name!r}; expected one of {SCHEDULES}")
+    ranges = {
+        "min_lr_ratio": dict(lo=0, hi=1), "warmup_start_factor": dict(lo=0, hi=1), "warmup_ratio": dict(lo=0, hi=1),
+        "power": dict(lo=0, lo_open=True), "div_factor": dict(lo=0, lo_open=True),
+        "final_div_factor": dict(lo=0, lo_open=True), "pct_start": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+    }
+    for key, bounds in ranges.items():
+        if sc.get(key) is not None:
+            _number(sc[key], f"sched.{key}", **bounds)
+    w = sc.get("warmup_steps")
+    if w is not None and (isinstance(w, bool) or not isinstance(w, int) or w < 0):
+        raise ConfigError(f"sched.warmup_steps must be an integer >= 0 or null, got {w!r}")
+    if cfg.loss.preset not in LOSS_PRESETS:
+        raise ConfigError(f"loss.preset: unknown preset {cfg.loss.preset!r}; available: {sorted(LOSS_PRESETS)}")
+    if cfg.data.name not in list_datasets():
+        raise ConfigError(f"data.name: unknown dataset {cfg.data.name!r}; available: {', '.join(list_datasets())}")
+    device = str(cfg.trainer.device)
+    if device not in ("auto", "cpu", "cuda") and not device.startswith("cuda:"):
+        raise ConfigError(f"trainer.device must be auto, cpu, cuda or cuda:N, got {device!r}")

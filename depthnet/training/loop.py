@@ -20,6 +20,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
+import shutil
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -40,7 +42,7 @@ from depthnet.models import build_model
 from depthnet.training import distributed as D
 from depthnet.training.config import PRECISIONS, check_config, micro_batch_size
 from depthnet.training.logger import RunLogger, append_metrics_json, depth_panel, memory_mib
-from depthnet.training.optim import build_optimizer, build_scheduler
+from depthnet.training.optim import build_optimizer, build_scheduler, schedule_kwargs
 from depthnet.training.seed import (
     EpochSeededDataset,
     capture_rng_state,
@@ -71,6 +73,8 @@ class TrainState:
     nonfinite_total: int = 0
     nonfinite_in_row: int = 0
     rng: dict[str, Any] = field(default_factory=dict)
+    validated_step: int | None = None  # step of the last completed validation
+    pending_validation: bool = False   # a validation was started at `step` and has not finished
 
 
 @dataclass
@@ -186,7 +190,7 @@ def save_training_checkpoint(run: Run, state: TrainState, path: Path) -> Path | 
     """Full training state (rank 0). Refuses to write non-finite weights over a good file."""
     if not run.dist.is_main:
         return None
-    key = (state.step, state.best_step)
+    key = (state.step, state.best_step, state.epoch, state.batches_in_epoch, state.validated_step, state.pending_validation)
     if key == run.last_saved and path.is_file():
         # already written at this step (e.g. ckpt_every_steps and the epoch end coincide): a
         # resume from either copy continues identically, so skip the second model+optimizer write
@@ -207,7 +211,8 @@ def save_training_checkpoint(run: Run, state: TrainState, path: Path) -> Path | 
         monitor=t.monitor,
         nonfinite_total=state.nonfinite_total,
         data_state={"epoch": state.epoch, "batches_in_epoch": state.batches_in_epoch, "seed": int(run.cfg.seed),
-                    "global_batch_size": int(t.batch_size), "world_size": run.dist.world_size},
+                    "global_batch_size": int(t.batch_size), "world_size": run.dist.world_size,
+                    "validated_step": state.validated_step, "pending_validation": state.pending_validation},
         rng=state.rng,
         config=run.config,
     )
@@ -224,6 +229,35 @@ def save_best_checkpoint(run: Run, state: TrainState, metrics: dict[str, Any]) -
         ))
 
 
+#: Config keys that may differ on resume: where the run lives and what it logs, how often it
+#: validates and saves, how many loader workers (the data order is per-sample seeded).
+RESUME_FREE_KEYS = ("resume", "resume_allow_changes", "paths.", "logger.", "task_name", "trainer.num_workers",
+                    "trainer.ckpt_every_steps", "trainer.val_every_steps", "trainer.val_every_epochs",
+                    "trainer.val_batch_size", "trainer.max_nonfinite", "trainer.device")
+
+
+def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(node, dict):
+        out: dict[str, Any] = {}
+        for k, v in node.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: node}
+
+
+def config_changes(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
+    """Training keys whose value differs between a checkpoint's config and this run's
+    (``key: saved -> current``), leaving out `RESUME_FREE_KEYS`."""
+    a, b = _flatten(saved or {}), _flatten(current or {})
+    changes = []
+    for key in sorted(set(a) | set(b)):
+        if any(key == f or (f.endswith(".") and key.startswith(f)) for f in RESUME_FREE_KEYS):
+            continue
+        if a.get(key, "<unset>") != b.get(key, "<unset>"):
+            changes.append(f"{key}: {a.get(key, '<unset>')!r} -> {b.get(key, '<unset>')!r}")
+    return changes
+
+
 def resume_from(run: Run, path: str | Path) -> TrainState:
     """Load a ``last.pt`` into the run; returns the counters to continue from."""
     ckpt = load_checkpoint(path, map_location="cpu")
@@ -236,6 +270,16 @@ def resume_from(run: Run, path: str | Path) -> TrainState:
             f"resume={path}: trainer.batch_size={run.cfg.trainer.batch_size} differs from the checkpoint's "
             f"{data_state['global_batch_size']}; resume with the same overrides"
         )
+    changes = config_changes(ckpt.get("config"), run.config)
+    if changes:
+        listed = "; ".join(changes[:12]) + (f"; ... ({len(changes)} in all)" if len(changes) > 12 else "")
+        if not run.cfg.get("resume_allow_changes", False):
+            raise ValueError(
+                f"resume={path}: the config differs from the checkpoint's ({listed}). Resume with the same "
+                "overrides to continue exactly, or add resume_allow_changes=true to continue anyway (the optimizer "
+                "and schedule keep the checkpoint's state, so e.g. a new optim.lr does not take effect)"
+            )
+        log.warning("resume=%s with a changed config (resume_allow_changes=true), not an exact continuation: %s", path, listed)
     load_state_dict_checked(run.net, ckpt["model"], source=str(path))
     run.optimizer.load_state_dict(ckpt["optimizer"])
     run.scheduler.load_state_dict(ckpt["scheduler"])
@@ -245,6 +289,7 @@ def resume_from(run: Run, path: str | Path) -> TrainState:
         step=int(ckpt["step"]), epoch=int(data_state["epoch"]), batches_in_epoch=int(data_state["batches_in_epoch"]),
         best_metric=ckpt.get("best_metric"), best_step=ckpt.get("best_step"),
         nonfinite_total=int(ckpt.get("nonfinite_total", 0)), rng=ckpt["rng"],
+        validated_step=data_state.get("validated_step"), pending_validation=bool(data_state.get("pending_validation", False)),
     )
     restore_rng_state(state.rng)
     log.info("resumed from %s at step %d (epoch %d, batch %d)", path, state.step, state.epoch, state.batches_in_epoch)
@@ -289,7 +334,10 @@ def is_better(value: float | None, best: float | None, monitor: str) -> bool:
 
 
 def run_validation(run: Run, state: TrainState) -> dict[str, Any]:
+    """Validate at ``state.step``, record it and track the best checkpoint. While it runs the
+    state is marked ``pending_validation``, so a run interrupted here repeats it on resume."""
     t0 = time.perf_counter()
+    state.pending_validation = True
     metrics = validate(run, state.step)
     monitor = run.cfg.trainer.monitor
     improved = is_better(metrics.get(monitor), state.best_metric, monitor)
@@ -306,6 +354,7 @@ def run_validation(run: Run, state: TrainState) -> dict[str, Any]:
                  metrics["num_images"], time.perf_counter() - t0, "  * best" if improved else "")
         if improved:
             save_best_checkpoint(run, state, metrics)
+    state.pending_validation, state.validated_step = False, state.step
     return metrics
 
 
@@ -458,6 +507,7 @@ def setup(cfg: DictConfig, dist: D.DistInfo) -> tuple[Run, TrainState]:
     if steps_per_epoch < 1:
         raise ValueError(f"trainer.batch_size={t.batch_size} leaves no full batch in the {len(train_set)} training samples")
     total_steps = total_training_steps(cfg, steps_per_epoch)
+    schedule_kwargs(cfg.sched, total_steps)  # a warmup longer than the run fails here, before the network is built
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
     net = build_network(cfg)
     seed_everything(cfg.seed + dist.rank)
@@ -473,7 +523,23 @@ def setup(cfg: DictConfig, dist: D.DistInfo) -> tuple[Run, TrainState]:
         logger=RunLogger(run_dir, cfg.logger) if dist.is_main else None, config=resolved_config(cfg),
     )
     state = resume_from(run, cfg.resume) if cfg.resume else TrainState(rng=capture_rng_state())
+    if cfg.resume and dist.is_main:
+        carry_best_checkpoint(Path(cfg.resume), run.ckpt_dir)
     return run, state
+
+
+def carry_best_checkpoint(resume_path: Path, ckpt_dir: Path) -> None:
+    """Resuming into another run directory carries the best metric over, so it carries the
+    best.pt that holds it too (else the new directory would have none until a later
+    validation beats it)."""
+    src, dst = resume_path.parent / "best.pt", ckpt_dir / "best.pt"
+    if src.resolve() == dst.resolve() or dst.exists() or not src.is_file():
+        return
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(dst.name + ".tmp")
+    shutil.copy2(src, tmp)
+    os.replace(tmp, dst)  # atomic, like every checkpoint write
+    log.info("resume: copied %s to %s", src, dst)
 
 
 def train(cfg: DictConfig, dist: D.DistInfo) -> dict[str, Any]:
@@ -490,6 +556,9 @@ def train(cfg: DictConfig, dist: D.DistInfo) -> dict[str, Any]:
     t0, start_step = time.perf_counter(), state.step
     final: dict[str, Any] = {}
     try:
+        if state.pending_validation and run.val_loader is not None:
+            log.info("resume: repeating the validation at step %d that the interruption cut short", state.step)
+            run_validation(run, state)
         while state.step < run.total_steps:
             epoch = state.epoch
             train_one_epoch(run, state, progress)
@@ -499,7 +568,10 @@ def train(cfg: DictConfig, dist: D.DistInfo) -> dict[str, Any]:
             if epoch_done:
                 save_training_checkpoint(run, state, run.ckpt_dir / "last.pt")
         if run.val_loader is not None and t.val_at_end:
-            final = run_validation(run, state)
+            if state.validated_step == state.step:  # e.g. resuming a run that had already finished
+                log.info("step %d is already validated (see %s)", state.step, run.run_dir / "metrics.json")
+            else:
+                final = run_validation(run, state)
         save_training_checkpoint(run, state, run.ckpt_dir / "last.pt")
     except NonFiniteLossError:
         raise  # the last regular last.pt stays as it is
@@ -507,7 +579,8 @@ def train(cfg: DictConfig, dist: D.DistInfo) -> dict[str, Any]:
         if run.consistent and state.step > start_step:
             path = save_training_checkpoint(run, state, run.ckpt_dir / "last.pt")
             if path is not None:
-                log.warning("interrupted at step %d: wrote %s", state.step, path)
+                log.warning("interrupted at step %d: %s holds this step%s", state.step, path,
+                            " (the validation it was running is repeated on resume)" if state.pending_validation else "")
         raise
     finally:
         progress.close()

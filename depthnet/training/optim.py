@@ -11,8 +11,10 @@ epoch, so its learning rate went negative with other batch sizes: GLPDepth issue
 * ``one_cycle`` cosine rise from ``1/div_factor`` to 1 over ``pct_start`` of the steps, then
   cosine fall to ``1/(div_factor * final_div_factor)`` (AdaBins' OneCycleLR, without its
   momentum cycling).
-* ``glpdepth``  GLPDepth's schedule: ``min + (1 - min) (t / half)^power`` rising over the first
-  half, mirrored over the second half; with ``half`` from the real step count.
+* ``glpdepth``  GLPDepth's schedule (its train.py): ``min + (1 - min) (t / half)^power`` rising
+  over the first half, then ``max(min, 1 - (1 - min) (t / half - 1)^power)`` falling over the
+  second (not a mirror image: the fall is concave, like the rise), with ``half`` from the real
+  step count instead of GLPDepth's hard-coded steps per epoch.
 
 ``p`` is the progress after warmup, ``(t - warmup) / (total - warmup)`` clipped to [0, 1];
 ``min`` is ``min_lr_ratio``. Warmup (``poly``, ``cosine``, ``constant``) rises linearly from
@@ -104,8 +106,9 @@ def lr_multiplier(
         return end + (1.0 - end) * 0.5 * (1.0 + math.cos(math.pi * p))
     if name == "glpdepth":
         half = total / 2.0
-        x = t / half if t < half else max(0.0, 2.0 - t / half)
-        return min_lr_ratio + (1.0 - min_lr_ratio) * x**power
+        if t < half:
+            return min_lr_ratio + (1.0 - min_lr_ratio) * (t / half) ** power
+        return max(min_lr_ratio, 1.0 - (1.0 - min_lr_ratio) * min(1.0, t / half - 1.0) ** power)
     if t < warmup_steps:
         return warmup_start_factor + (1.0 - warmup_start_factor) * t / warmup_steps
     p = min(1.0, (t - warmup_steps) / max(1, total - warmup_steps))
