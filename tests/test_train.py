@@ -196,6 +196,26 @@ def test_resume_with_changed_training_keys_is_refused_unless_allowed(finished_ru
                                {"paths": {"output_dir": "y"}, "trainer": {"num_workers": 4, "epochs": 3}}) == ["trainer.epochs: 2 -> 3"]
 
 
+def test_each_ddp_rank_resumes_its_own_rng_stream(tmp_path, caplog):
+    """Ranks > 0 save their RNG state beside last.pt; on resume each restores its own (not rank
+    0's, which would give every rank the same stochastic-depth masks); a missing or stale file
+    falls back to a fresh seed with a warning."""
+    path = tmp_path / "last.pt"
+    torch.manual_seed(123)
+    state = loop.TrainState(step=5, rng=capture_rng_state())
+    expected = torch.rand(4)  # what rank 1 draws next in the uninterrupted run
+    loop.save_rank_rng(path, 1, state)
+    assert loop.rank_rng_path(path, 1).name == "last.rank1.rng.pt"
+    torch.manual_seed(0)  # rank 0's stream, restored from last.pt
+    resumed = loop.TrainState(step=5, rng=capture_rng_state())
+    loop.restore_rank_rng(path, 1, resumed, seed=42)
+    assert torch.equal(torch.rand(4), expected)
+    stale = loop.TrainState(step=6, rng={})
+    with caplog.at_level("WARNING"):
+        loop.restore_rank_rng(path, 1, stale, seed=42)
+    assert "no RNG state for step 6" in caplog.text and stale.rng
+
+
 # --------------------------------------------------------------------------- guards
 class _NaNAfter(torch.nn.Module):
     """Wraps the real loss; returns NaN on the calls listed in `bad` (1-based)."""

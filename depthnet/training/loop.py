@@ -186,9 +186,38 @@ def ddp_module(model: torch.nn.Module) -> DistributedDataParallel | None:
     return model if isinstance(model, DistributedDataParallel) else None
 
 
+def rank_rng_path(path: Path, rank: int) -> Path:
+    """Where rank ``rank`` > 0 keeps its RNG state next to ``path`` (``last.rank1.rng.pt``)."""
+    return path.with_name(f"{path.stem}.rank{rank}.rng{path.suffix}")
+
+
+def save_rank_rng(path: Path, rank: int, state: TrainState) -> None:
+    """Ranks > 0 draw their own stochastic-depth masks (seeded seed + rank): each writes its
+    RNG state beside rank 0's checkpoint, so a DDP resume restores every rank's stream."""
+    save_checkpoint(rank_rng_path(path, rank), {"step": state.step, "rng": state.rng})
+
+
+def restore_rank_rng(path: Path, rank: int, state: TrainState, seed: int) -> None:
+    """Rank ``rank``'s RNG for a resume from ``path`` at ``state.step``: its own saved state, or,
+    if that file is missing or from another step, a fresh seed (warned: not exact)."""
+    own = rank_rng_path(Path(path), rank)
+    saved = torch.load(own, map_location="cpu", weights_only=True) if own.is_file() else None  # not a model file
+    if saved is not None and int(saved["step"]) == state.step:
+        state.rng = saved["rng"]
+        restore_rng_state(state.rng)
+        return
+    log.warning("rank %d: no RNG state for step %d in %s; reseeding with seed + rank + step (a DDP resume that "
+                "is not bit-exact)", rank, state.step, own)
+    seed_everything(seed + rank + 1_000_003 * state.step)
+    state.rng = capture_rng_state()
+
+
 def save_training_checkpoint(run: Run, state: TrainState, path: Path) -> Path | None:
-    """Full training state (rank 0). Refuses to write non-finite weights over a good file."""
+    """Full training state (rank 0; ranks > 0 write their RNG state beside it). Refuses to
+    write non-finite weights over a good file."""
     if not run.dist.is_main:
+        if params_finite(run.net):
+            save_rank_rng(path, run.dist.rank, state)
         return None
     key = (state.step, state.best_step, state.epoch, state.batches_in_epoch, state.validated_step, state.pending_validation)
     if key == run.last_saved and path.is_file():
@@ -291,7 +320,10 @@ def resume_from(run: Run, path: str | Path) -> TrainState:
         nonfinite_total=int(ckpt.get("nonfinite_total", 0)), rng=ckpt["rng"],
         validated_step=data_state.get("validated_step"), pending_validation=bool(data_state.get("pending_validation", False)),
     )
-    restore_rng_state(state.rng)
+    if run.dist.rank == 0:
+        restore_rng_state(state.rng)
+    else:
+        restore_rank_rng(Path(path), run.dist.rank, state, int(run.cfg.seed))
     log.info("resumed from %s at step %d (epoch %d, batch %d)", path, state.step, state.epoch, state.batches_in_epoch)
     return state
 
