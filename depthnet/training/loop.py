@@ -487,14 +487,17 @@ def train_one_epoch(run: Run, state: TrainState, progress: tqdm | None) -> None:
         if not stepped:
             state.nonfinite_total += 1
             state.nonfinite_in_row += 1
+            state.rng = capture_rng_state()  # the skipped step consumed randomness too: keep it with the counters
             warnings.warn(f"step {state.step}: non-finite loss or gradient (loss {loss}, grad norm {grad_norm}); "
                           f"update skipped ({state.nonfinite_in_row} in a row, {state.nonfinite_total} in total)")
             if state.nonfinite_in_row >= cfg.max_nonfinite:
+                last_pt = run.ckpt_dir / "last.pt"
+                kept = (f"The last good checkpoint is {last_pt} (not overwritten)." if last_pt.is_file()
+                        else "No checkpoint had been written yet.")
                 raise NonFiniteLossError(
                     f"{state.nonfinite_in_row} non-finite losses/gradients in a row at step {state.step} "
-                    f"(trainer.max_nonfinite={cfg.max_nonfinite}); stopping. The last good checkpoint is "
-                    f"{run.ckpt_dir / 'last.pt'} (not overwritten). Try a lower optim.lr, trainer.grad_clip_norm, "
-                    f"or trainer.precision=32."
+                    f"(trainer.max_nonfinite={cfg.max_nonfinite}); stopping. {kept} Try a lower optim.lr, "
+                    f"trainer.grad_clip_norm, or trainer.precision=32."
                 )
             continue
         state.step += 1
@@ -519,10 +522,12 @@ def train_one_epoch(run: Run, state: TrainState, progress: tqdm | None) -> None:
             run.logger.image("train/panel", depth_panel(images, gts, preds, max_depth=run.cfg.data.max_depth,
                                                         min_depth=run.cfg.data.min_depth, max_error=lcfg.max_error,
                                                         cmap=lcfg.cmap), state.step)
+        paused = time.perf_counter()
         if cfg.val_every_steps and state.step % cfg.val_every_steps == 0 and state.step < run.total_steps:
             run_validation(run, state)
         if cfg.ckpt_every_steps and state.step % cfg.ckpt_every_steps == 0:
             save_training_checkpoint(run, state, run.ckpt_dir / "last.pt")
+        window["t0"] += time.perf_counter() - paused  # images/s counts training time only
     if state.batches_in_epoch >= run.steps_per_epoch:
         state.epoch += 1
         state.batches_in_epoch = 0
