@@ -1,14 +1,19 @@
 """Evaluation on any data config with the NYU protocol (BTS / GLPDepth / AdaBins; REFERENCE §7).
 
 Default protocol: full-resolution input (480x640 for NYU), batch inference, Eigen crop,
-valid ground truth 1e-3 < gt < 10 m, prediction clipped to that range, per-image metrics
-averaged over the images, no flip TTA. Every result records the protocol that produced it.
+valid ground truth 1e-3 < gt < 10 m, prediction clipped to that range (non-finite values
+replaced first: inf -> max, nan -> min, and counted), per-image metrics averaged over the
+images, no flip TTA. Every result records the protocol that produced it, with the ground truth
+named as the published rows name it (`protocol_dataset`).
 
 Outputs in the run directory (one sub-folder per checkpoint when several are given):
 ``results.json``, ``per_image.csv``, ``figures/qualitative.png``,
 ``figures/error_vs_distance.png`` (+ ``.json``), ``predictions/<name>.png`` (uint16 mm,
-with ``save_predictions``), ``sensitivity.{md,csv,json}`` (papers/001 scenarios) and
-``static_targets.md`` (papers/002 ARE / CV); ``table.{md,csv,tex}`` with the published rows.
+with ``save_predictions``), ``sensitivity.{md,csv,json}`` (papers/001 scenarios: metrics, and
+with ``eval.targets`` the distance RMSE / ARE of each read-out method), ``static_targets.md``
+(papers/002 ARE / CV per target label or 0.25 m bin, plus "all") and ``distance_pairs.csv``
+(uncorrected estimates vs truth, for `depthnet.calibration`); ``table.{md,csv,tex}`` with the
+published rows.
 """
 
 from __future__ import annotations
