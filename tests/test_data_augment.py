@@ -65,6 +65,11 @@ def test_rotation_moves_image_and_depth_together_and_depth_stays_nearest():
     # nearest: no depth value is invented; uncovered corners are invalid (0)
     before = set(np.unique(s["depth"].numpy()).tolist()) | {0.0}
     assert set(np.unique(dep.numpy()).tolist()) <= before
+    # no valid depth under a rim pixel that the bilinear image blended with the black outside
+    flat = torch.ones_like(s["image"]) * 0.5
+    img_flat, dep_flat = rotate(flat, torch.full_like(s["depth"], 3.0), 2.5)
+    darkened = img_flat[0] < 0.5 - 1e-3
+    assert darkened.any() and (dep_flat[0][darkened] == 0).all()
     assert dep[0, 0, 0] == 0 and dep[0, -1, -1] == 0
     img2, dep2 = random_rotate(s["image"], s["depth"], 2.5, torch.Generator().manual_seed(1))
     assert img2.shape == s["image"].shape and dep2.shape == s["depth"].shape

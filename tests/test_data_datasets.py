@@ -257,3 +257,28 @@ def test_depth_encoding_accepts_any_positive_number():
     for bad in (0, -1, "cm", None, float("nan")):
         with pytest.raises(ValueError, match="depth encoding"):
             DepthDecoder(bad)
+
+
+def test_folder_without_a_val_split_refuses_validation_and_pickles(tmp_path):
+    """Scanning the root for "val" would validate on the training frames: refused with the fix.
+    With resize on, the dataset pickles (DataLoader workers under spawn) and depth is resized
+    centre-aligned like the RGB."""
+    root = tmp_path / "mine"
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir(parents=True)
+    for i, (rgb, depth) in enumerate(fx.frames(2, 64, 96)):
+        cv2.imwrite(str(root / "rgb" / f"f{i}.png"), rgb[:, :, ::-1])
+        cv2.imwrite(str(root / "depth" / f"f{i}.png"), np.rint(depth * 1000).astype(np.uint16))
+    cfg = data_cfg("folder", f"data.root={root}", "data.resize=true", "data.height=32", "data.width=48")
+    assert len(build_dataset(cfg, "train")) == 2
+    with pytest.raises(DataError, match="no validation split"):
+        build_dataset(cfg, "val")
+    ds = pickle.loads(pickle.dumps(build_dataset(cfg, "test")))
+    assert tuple(ds[0]["depth"].shape[-2:]) == (32, 48)
+    from depthnet.data.pairs import DepthDecoder, resize_pair
+
+    ramp = np.tile(np.arange(16, dtype=np.float32), (4, 1))
+    _, small, _ = resize_pair(np.zeros((4, 16, 3), np.uint8), ramp, 500.0, 1, 4)
+    assert small[0].tolist() == [2.0, 6.0, 10.0, 14.0]  # centre of each 4-px cell, as area/bilinear RGB sampling
+    with pytest.raises(ValueError, match="depth encoding"):
+        DepthDecoder(True)

@@ -48,7 +48,9 @@ def _chance(p: float, generator: torch.Generator | None) -> bool:
 def rotate(image: torch.Tensor, depth: torch.Tensor, angle_deg: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Rotate both about the image centre by `angle_deg` (counter-clockwise as displayed).
 
-    Image: bilinear; depth: nearest; pixels coming from outside the frame are 0.
+    Image: bilinear; depth: nearest; pixels coming from outside the frame are 0. Depth is also
+    0 (invalid) on the rim where the bilinear image blends in the black outside the frame, so
+    no valid depth sits under a darkened pixel.
     """
     if angle_deg == 0:
         return image, depth
@@ -60,6 +62,8 @@ def rotate(image: torch.Tensor, depth: torch.Tensor, angle_deg: float) -> tuple[
     grid = F.affine_grid(theta, (1, 1, h, w), align_corners=False)
     img = F.grid_sample(image[None].float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False)[0]
     dep = F.grid_sample(depth[None].float(), grid, mode="nearest", padding_mode="zeros", align_corners=False)[0]
+    inside = F.grid_sample(torch.ones(1, 1, h, w), grid, mode="bilinear", padding_mode="zeros", align_corners=False)[0]
+    dep = dep.masked_fill_(inside < 0.999, 0.0)
     return img.clamp_(0.0, 1.0), dep
 
 

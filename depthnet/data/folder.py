@@ -54,6 +54,16 @@ def scan_folder(rgb_dir: Path, depth_dir: Path, depth_suffix: str, focal: float)
     return entries
 
 
+class ResizePair:
+    """`resize_pair` to a fixed HxW as a picklable transform (DataLoader workers under spawn)."""
+
+    def __init__(self, height: int, width: int) -> None:
+        self.height, self.width = height, width
+
+    def __call__(self, rgb, depth, focal):
+        return resize_pair(rgb, depth, focal, self.height, self.width)
+
+
 def build_folder(cfg: dict[str, Any], split: str, augment: Callable | None = None) -> PairDataset:
     root = Path(os.path.expanduser(str(cfg["root"])))
     focal = float(cfg.get("focal") or NYU_FOCAL)
@@ -64,17 +74,19 @@ def build_folder(cfg: dict[str, Any], split: str, augment: Callable | None = Non
         entries = parse_list_file(list_path, root, focal, scene_of=lambda rel: "")
         source = str(list_path)
     else:
+        if split == "val" and not (root / "val").is_dir():
+            # scanning the root for "val" would validate on the training frames themselves
+            raise DataError(
+                f"data=folder: no validation split under {root}: give data.val_list=FILE or a {root / 'val'} folder "
+                f"(rgb/ + depth/), or train without validation (trainer.val_every_steps=null trainer.val_every_epochs=null "
+                f"trainer.val_at_end=false)"
+            )
         base = root / split if (root / split).is_dir() else root
         rgb_dir, depth_dir = base / cfg.get("rgb_dir", "rgb"), base / cfg.get("depth_dir", "depth")
         entries = scan_folder(rgb_dir, depth_dir, cfg.get("depth_suffix") or "", focal)
         source = str(rgb_dir)
     valid = (float(cfg.get("min_depth", 1e-3)), float(cfg.get("max_depth", 10.0))) if cfg.get("mask_out_of_range", True) else None
-    transform = None
-    if cfg.get("resize", False):
-        h, w = int(cfg["height"]), int(cfg["width"])
-
-        def transform(rgb, depth, f):
-            return resize_pair(rgb, depth, f, h, w)
+    transform = ResizePair(int(cfg["height"]), int(cfg["width"])) if cfg.get("resize", False) else None
 
     return PairDataset(entries, DepthDecoder(cfg.get("depth_scale", 0.001)), augment=augment, transform=transform,
                        valid_range=valid, check_files=bool(cfg.get("check_files", False)),

@@ -229,7 +229,11 @@ class NYUMat(Dataset):
             self.scene_types = read_cell_strings(f, "sceneTypes", self.path)
             scenes = read_cell_strings(f, "scenes", self.path) if "scenes" in f else None
         train, test = read_splits(splits, n)
-        self.frame_scenes = scenes or [f"{t}_{i:05d}" for i, t in enumerate(self.scene_types)]
+        if scenes is not None and len(scenes) != n:
+            raise DataError(f"{self.path}: 'scenes' has {len(scenes)} entries for {n} images")
+        # without per-frame scenes, hold out whole scene types: one group per frame would leak
+        # neighbouring frames of a room into both train and val
+        self.frame_scenes = scenes or list(self.scene_types)
         if split == "test":
             self.indices = [int(i) for i in test]
         else:

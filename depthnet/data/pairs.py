@@ -60,12 +60,14 @@ class DepthDecoder:
 
     def __init__(self, encoding: str | float = "mm", u8_max: float = 10.0):
         if not (isinstance(encoding, str) and encoding in ("mm", "u8_scaled", "auto")):
+            if isinstance(encoding, bool):
+                raise ValueError(f"depth encoding {encoding!r}: metres per PNG unit must be a positive number")
             try:  # a number, also an int (depth_scale: 1) or a numeric string: metres per unit
                 encoding = float(encoding)
             except (TypeError, ValueError):
                 raise ValueError(f"unknown depth encoding {encoding!r}: use mm, u8_scaled, auto "
                                  f"or a number (metres per PNG unit)") from None
-            if isinstance(encoding, bool) or not math.isfinite(encoding) or encoding <= 0:
+            if not math.isfinite(encoding) or encoding <= 0:
                 raise ValueError(f"depth encoding {encoding!r}: metres per PNG unit must be a positive number")
         self.encoding = encoding
         self.u8_max = float(u8_max)
@@ -286,5 +288,5 @@ def resize_pair(rgb: np.ndarray, depth: np.ndarray, focal: float, height: int, w
         return rgb, depth, focal
     interp = cv2.INTER_AREA if width < w else cv2.INTER_LINEAR
     rgb = cv2.resize(rgb, (width, height), interpolation=interp)
-    depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+    depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST_EXACT)  # centre-aligned like the RGB
     return rgb, depth, focal * width / w
