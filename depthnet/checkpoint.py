@@ -55,18 +55,30 @@ def save_checkpoint(path: str | Path, state: Mapping[str, Any]) -> Path:
     so a process killed at any moment leaves either the old or the new file, never half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"format": FORMAT, "format_version": FORMAT_VERSION, "version": depthnet.__version__, **state}
+    # the writer's format and version win over whatever a re-saved, loaded checkpoint carries
+    payload = {**state, "format": FORMAT, "format_version": FORMAT_VERSION, "version": depthnet.__version__}
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save(payload, f)
             f.flush()
             os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would hide the file from other users (a ground station)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    try:  # make the rename itself durable
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except OSError:  # not every filesystem lets a directory be opened or synced
+        pass
     return path
 
 

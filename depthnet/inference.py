@@ -69,6 +69,8 @@ def frame_to_tensor(frame_bgr: np.ndarray) -> torch.Tensor:
     if frame_bgr is None or not isinstance(frame_bgr, np.ndarray) or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3:
         shape = None if frame_bgr is None else getattr(frame_bgr, "shape", None)
         raise ValueError(f"expected a BGR uint8 HxWx3 frame, got shape {shape}")
+    if frame_bgr.dtype != np.uint8:  # a float frame in [0, 1] would be divided by 255 again
+        raise ValueError(f"expected a uint8 frame (0..255), got {frame_bgr.dtype}")
     rgb = np.ascontiguousarray(frame_bgr[:, :, ::-1])
     return torch.from_numpy(rgb).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
 
@@ -94,12 +96,10 @@ def prepare_inference_model(
     model = model.eval()
     if device is not None:
         model = model.to(device)
-    if precision == "bf16":
-        model = model.to(torch.bfloat16)
+    model = model.to(torch.bfloat16 if precision == "bf16" else torch.float32)  # also back from bf16
     if channels_last is None:
         channels_last = precision == "bf16"
-    if channels_last:
-        model = model.to(memory_format=torch.channels_last)
+    model = model.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
     return model
 
 
@@ -147,12 +147,20 @@ def predict_depth(
         resize the prediction back; without it such inputs are refused with a clear error.
     output_size: resize the prediction to this (H, W) (e.g. the ground-truth size).
     correction: optional `LinearCorrection` (papers/000 eq. 3) applied to the prediction.
+
+    The network runs in eval mode (no drop path, BatchNorm running statistics neither used
+    from the batch nor updated); a network passed in train mode is put back in it afterwards.
     """
     h, w = images01.shape[-2:]
     x = network_input(images01, model, resize_to_multiple=resize_to_multiple)
-    pred = model(x).float()  # a bf16 network (prepare_inference_model) too: float32 depth for every caller
-    if flip_tta:
-        pred = 0.5 * (pred + model(x.flip(-1)).flip(-1).float())
+    was_training = model.training
+    model.eval()
+    try:
+        pred = model(x).float()  # a bf16 network (prepare_inference_model) too: float32 depth for every caller
+        if flip_tta:
+            pred = 0.5 * (pred + model(x.flip(-1)).flip(-1).float())
+    finally:
+        model.train(was_training)
     target = output_size if output_size is not None else (h, w)
     if tuple(pred.shape[-2:]) != tuple(target):
         pred = F.interpolate(pred, size=tuple(target), mode="bilinear", align_corners=False)

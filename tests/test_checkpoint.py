@@ -75,3 +75,19 @@ def test_failed_write_keeps_previous_checkpoint(tmp_path):
         save_checkpoint(path, {"model": {}, "model_config": {}, "step": 2, "x": Boom()})
     assert torch.load(path, weights_only=True)["step"] == 1
     assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_written_file_is_readable_by_others_and_carries_the_writers_version(tmp_path):
+    """mkstemp creates 0600 files: the checkpoint gets the umask's usual mode instead, so another
+    service user (a ground station) can read it; re-saving a loaded checkpoint restamps it."""
+    import os
+
+    import depthnet
+
+    umask = os.umask(0o022)
+    try:
+        path = save_checkpoint(tmp_path / "m.pt", {"model": {}, "model_config": {}, "version": "0.0.0-old"})
+    finally:
+        os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o644
+    assert torch.load(path, weights_only=True)["version"] == depthnet.__version__

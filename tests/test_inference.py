@@ -83,3 +83,34 @@ def test_bf16_inference_path_returns_float32_close_to_fp32():
     assert 0 < rel < 0.01  # bf16 differs from fp32 (it really ran in bf16), by less than 1 %
     with pytest.raises(ValueError, match="unknown inference precision"):
         prepare_inference_model(fp32, "fp8")
+
+
+def test_predict_depth_runs_a_train_mode_network_in_eval_mode_and_restores_it():
+    """No drop path and no BatchNorm batch statistics in a prediction, and the caller's
+    running statistics are not updated; the network comes back in the mode it came in."""
+    torch.manual_seed(0)
+    net = build_model("glpdepth_b0", drop_path_rate=0.2)
+    x = torch.rand(1, 3, 64, 96)
+    net.eval()
+    with torch.no_grad():
+        expected = predict_depth(net, x)
+    running = [m.running_mean.clone() for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    net.train()
+    with torch.no_grad():
+        got = predict_depth(net, x)
+    assert net.training and torch.equal(got, expected)
+    after = [m.running_mean for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert all(torch.equal(a, b) for a, b in zip(running, after))
+
+
+def test_frame_to_tensor_refuses_float_frames_and_fp32_undoes_bf16():
+    from depthnet.inference import prepare_inference_model
+
+    with pytest.raises(ValueError, match="uint8"):
+        frame_to_tensor(np.zeros((4, 4, 3), np.float32))
+    net = prepare_inference_model(build_model("depthnet_b0"), "bf16")
+    net = prepare_inference_model(net, "fp32")
+    p = next(net.parameters())
+    assert p.dtype == torch.float32
+    assert not any(m.weight.is_contiguous(memory_format=torch.channels_last) and not m.weight.is_contiguous()
+                   for m in net.modules() if isinstance(m, torch.nn.Conv2d))

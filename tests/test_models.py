@@ -116,6 +116,10 @@ def test_pretrained_encoder_loading_through_builder(tmp_path):
     net = build_model("depthnet_b0", pretrained=path)
     for k, v in src.encoder.state_dict().items():
         assert torch.equal(net.encoder.state_dict()[k], v)
+    wrong = tmp_path / "resnet.pth"  # loads, but holds none of the encoder's tensors
+    torch.save({"features.0.weight": torch.zeros(3)}, wrong)
+    with pytest.raises(ValueError, match=r"resnet\.pth: \d+ of the mit_b0 encoder's"):
+        build_model("depthnet_b0", pretrained=wrong)
 
 
 def test_onnx_export_smoke_dynamic_height_width(tmp_path):

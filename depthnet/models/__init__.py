@@ -65,7 +65,13 @@ def build_model_from_config(config: ModelConfig | dict[str, Any], pretrained: st
         path = Path(pretrained)
         if not path.exists():
             raise FileNotFoundError(f"pretrained encoder checkpoint not found: {path}")
-        load_mit_pretrained(model.encoder, path)
+        result = load_mit_pretrained(model.encoder, path)
+        if result["missing"]:  # a wrong file would leave the encoder randomly initialised
+            raise ValueError(
+                f"pretrained encoder checkpoint {path}: {len(result['missing'])} of the {config.encoder} encoder's "
+                f"{len(model.encoder.state_dict())} tensors are missing from it (first: {result['missing'][:5]}); "
+                f"is it the official mit_{config.encoder.split('_')[-1]}.pth or a HuggingFace nvidia/mit-* checkpoint?"
+            )
     return model
 
 
