@@ -92,9 +92,13 @@ class GroundPlane:
         return int(self.inliers.sum())
 
 
-def _refit(points: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
+def _refit(points: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Least-squares plane (normal towards ``up``, offset) by SVD; None when the points are
+    (nearly) on a line, where every plane through that line fits and the normal is arbitrary."""
     centroid = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    _, sv, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    if sv.size < 2 or sv[1] <= 1e-3 * sv[0]:
+        return None
     n = vt[-1]
     if n @ up < 0:
         n = -n
@@ -142,6 +146,7 @@ def fit_ground_plane(
     if finite.size < 3:
         return None
     gen = _rng(rng)
+    sample = max(3, int(sample))
     pick = finite if finite.size <= sample else gen.choice(finite, size=sample, replace=False)
     sub = pts[pick]
     min_inliers = max(3, int(math.ceil(min_inlier_fraction * sub.shape[0])))
@@ -150,7 +155,8 @@ def fit_ground_plane(
     a, b, c = sub[tri[:, 0]], sub[tri[:, 1]], sub[tri[:, 2]]
     normals = np.cross(b - a, c - a)
     norms = np.linalg.norm(normals, axis=1)
-    ok = norms > 1e-12
+    # relative to the triangle's sides: scale-free, and (near-)collinear triples are rejected
+    ok = norms > 1e-6 * np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - a, axis=1)
     normals[ok] /= norms[ok, None]
     normals *= np.where(normals @ up_vec < 0, -1.0, 1.0)[:, None]
     offsets = -np.einsum("ij,ij->i", normals, a)
@@ -167,11 +173,17 @@ def fit_ground_plane(
         return None
 
     inl = np.abs(sub @ normals[best] + offsets[best]) < inlier_threshold
-    n, d = _refit(sub[inl], up_vec)
+    fit = _refit(sub[inl], up_vec)
+    if fit is None:
+        return None
+    n, d = fit
     inl = np.abs(sub @ n + d) < inlier_threshold  # one re-scoring pass with the refit plane
     if inl.sum() < min_inliers:
         return None
-    n, d = _refit(sub[inl], up_vec)
+    fit = _refit(sub[inl], up_vec)
+    if fit is None:
+        return None
+    n, d = fit
     if n @ up_vec < cos_min or d <= 0:
         return None
     mask = np.zeros(pts.shape[0], dtype=bool)
@@ -218,7 +230,10 @@ def refine_ground_plane(
         cand = dist < rel * d
         if cand.sum() < max(3, min_inliers):
             break
-        n_new, d_new = _refit(pts[cand], up_vec)
+        fit = _refit(pts[cand], up_vec)
+        if fit is None:
+            break
+        n_new, d_new = fit
         if n_new @ up_vec < cos_min or d_new <= 0:
             break
         n, d, mask = n_new, d_new, cand

@@ -207,7 +207,7 @@ def to_markdown(table: Table) -> str:
     headers = ["model", "source"] + [h for _, h, _ in COLUMNS]
     out = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for r in table.rows:
-        out.append("| " + " | ".join([r["name"], r["source"]] + table.cells(r)) + " |")
+        out.append("| " + " | ".join([_md_escape(r["name"]), _md_escape(r["source"])] + table.cells(r)) + " |")
     out.append("")
     out += [f"{line}  " for line in _protocol_lines(table)]
     return "\n".join(out) + "\n"
@@ -224,6 +224,11 @@ def to_csv(table: Table) -> str:
     for line in _protocol_lines(table):
         buf.write(f"# {line}\n")
     return buf.getvalue()
+
+
+def _md_escape(text) -> str:
+    """A name inside a markdown table cell: a ``|`` would end the cell."""
+    return str(text).replace("|", r"\|")
 
 
 def _latex_escape(text: str) -> str:
@@ -243,7 +248,7 @@ def to_latex(table: Table) -> str:
         r"\hline",
     ]
     for r in table.rows:
-        out.append(" & ".join([_latex_escape(r["name"]), r["source"]] + table.cells(r)) + r" \\")
+        out.append(" & ".join([_latex_escape(r["name"]), _latex_escape(str(r["source"]))] + table.cells(r)) + r" \\")
     out += [r"\hline", r"\end{tabular}"]
     caption = " ".join(_latex_escape(line.rstrip(".")) + "." for line in _protocol_lines(table))
     out += [r"\caption{" + caption + "}", r"\end{table}"]

@@ -90,7 +90,8 @@ def _rgb_to_bgr(rgb) -> np.ndarray:
         a = np.repeat(a, 3, axis=-1)
     if a.dtype != np.uint8:
         a = a.astype(np.float64)
-        if np.nanmax(a) <= 1.0:
+        finite = a[np.isfinite(a)]
+        if finite.size == 0 or finite.max() <= 1.0:  # [0, 1] images (an inf pixel must not decide that)
             a = a * 255.0
         a = np.clip(np.nan_to_num(a), 0, 255).round().astype(np.uint8)
     return np.ascontiguousarray(a[..., ::-1])

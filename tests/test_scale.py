@@ -123,3 +123,16 @@ def test_scale_consistency_and_are():
     out = are_at_distances({2.0: [1.8, 2.2], 6.0: [7.2], 3.0: [None]})
     assert list(out) == [2.0, 3.0, 6.0]
     assert out[2.0] == pytest.approx(0.1) and out[6.0] == pytest.approx(0.2) and out[3.0] is None
+
+
+def test_points_on_a_line_give_no_plane_whatever_the_seed():
+    """One valid image row (points on a 3D line, tiny noise): every plane through the line fits,
+    so no ground plane and no scale may come out (it used to give scales of 1e10 on some seeds)."""
+    depth = np.zeros((H, W))
+    depth[80, :] = 9.375 + np.random.default_rng(0).normal(0, 1e-6, W)
+    for seed in range(20):
+        for axis in ("up", "normal"):
+            assert recover_scale(depth, K, 1.0, rng=seed, height_axis=axis) is None
+    pts = backproject(depth, K).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1) & (np.abs(pts).sum(axis=1) > 0)]
+    assert fit_ground_plane(pts, sample=2, rng=0) is None  # a tiny sample size is raised to 3, not a crash

@@ -111,3 +111,16 @@ def test_tta_described(tta, text):
     run = json.loads(json.dumps(RUN))
     run["protocol"]["tta"] = tta
     assert text in to_markdown(build_table([run]))
+
+
+def test_names_with_table_syntax_are_escaped():
+    row = dict(RUN, name="my_model|x 50% & co", source="eval_x")
+    md, tex = to_markdown(build_table([row])), to_latex(build_table([row]))
+    import re
+
+    lines = md.splitlines()
+    header = next(l for l in lines if l.startswith("| model"))
+    line = next(l for l in lines if "my_model" in l)
+    cells = lambda text: len(re.split(r"(?<!\\)\|", text))  # noqa: E731  (unescaped | separators)
+    assert r"my_model\|x 50% & co" in line and cells(line) == cells(header)
+    assert r"eval\_x" in tex and r"my\_model" in tex

@@ -413,3 +413,18 @@ def test_rng_state_round_trip():
     a = torch.rand(3)
     restore_rng_state(state)
     assert torch.equal(a, torch.rand(3))
+
+
+def test_metrics_json_replays_drop_later_records_and_a_corrupt_file_does_not_stop_the_run(tmp_path):
+    """A run resumed from an older last.pt validates replayed steps again: their old records
+    go; a metrics.json a host crash left unparsable is set aside instead of raising."""
+    from depthnet.training.logger import append_metrics_json
+
+    path = tmp_path / "metrics.json"
+    for step in (50, 100, 75):  # 100 was validated, then the run resumed from step 50
+        append_metrics_json(path, {"step": step})
+    assert [r["step"] for r in json.loads(path.read_text())] == [50, 75]
+    path.write_text("")
+    with pytest.warns(UserWarning, match="not valid JSON"):
+        append_metrics_json(path, {"step": 125})
+    assert json.loads(path.read_text()) == [{"step": 125}] and (tmp_path / "metrics.json.corrupt").exists()

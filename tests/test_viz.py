@@ -99,3 +99,12 @@ def test_draw_boxes():
     assert draw_boxes(frame, [(1, 1, 5, 5)]).any()
     with pytest.raises(ValueError):
         draw_boxes(frame, [(1, 1, 5, 5)], ["a", "b"])
+
+
+def test_one_inf_pixel_does_not_blacken_a_unit_range_image():
+    from depthnet.viz import _rgb_to_bgr
+
+    img = np.full((4, 4, 3), 0.5)
+    img[0, 0, 0] = np.inf
+    out = _rgb_to_bgr(img)
+    assert out[1:, 1:].mean() == 128

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import resource
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -52,11 +53,27 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def append_metrics_json(path: Path, record: Mapping[str, Any]) -> None:
-    """Append `record` to the JSON list in `path` (rewritten atomically)."""
-    records = json.loads(path.read_text()) if path.is_file() else []
+    """Append `record` to the JSON list in `path`, rewritten atomically and durably (temporary
+    file, fsync, rename). Records of steps >= the new one are dropped first: a run resumed
+    from an older last.pt replays those steps and validates them again. A file that does not
+    parse (a crash of the host mid-write) is kept as ``<name>.corrupt`` and a new list begun,
+    so the run goes on."""
+    records: list = []
+    if path.is_file():
+        try:
+            records = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            os.replace(path, path.with_name(path.name + ".corrupt"))
+            warnings.warn(f"{path}: not valid JSON; kept as {path.name}.corrupt, starting a new list")
+    step = record.get("step")
+    if step is not None:
+        records = [r for r in records if not (isinstance(r, Mapping) and r.get("step") is not None and r["step"] >= step)]
     records.append(dict(record))
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(records, indent=2))
+    with open(tmp, "w") as f:
+        f.write(json.dumps(records, indent=2))
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
