@@ -38,7 +38,7 @@ quantization:
   calibration_frames: 8    # int8_static: full, unaugmented frames of the data config's train split (data=nyu data.root=...)
   eval_frames: 4           # error vs fp32 measured on frames of the data config's val split
   int8_ops: [MatMul]       # ops quantised to int8 (null: every op onnxruntime can quantise). Conv is left
-                           # out: with trained weights int8 convs cost depthnet_b4 3.4-13.5 % abs rel (docs/deployment.md)
+                           # out: with trained weights int8 convs cost depthnet_b4 3.3-16 % abs rel (docs/deployment.md)
   fp16_head_fp32: false    # keep sigmoid * max_depth (+ correction) in fp32 in the fp16 model
 
 hydra:

@@ -833,7 +833,7 @@ def quantize_int8(
     ConvInteger); no calibration. ``mode="static"``: QDQ format, uint8 activations with ranges
     from ``calibration_inputs`` (MinMax: the calibrator keeps per-tensor min/max only), int8 weights
     (per channel). ``op_types``: which ops to quantise (default MatMul only: with trained
-    weights, int8 convolutions cost depthnet_b4 3.4-13.5 % abs rel vs fp32 - the SimpleGate
+    weights, int8 convolutions cost depthnet_b4 3.3-16 % abs rel vs fp32 - the SimpleGate
     decoder multiplies two quantised conv outputs - and ConvInteger is slow on CPU;
     docs/deployment.md section 4); LayerNorm, Softmax, GELU, Resize and the head stay fp32
     either way. The metadata is copied with ``precision=int8_<mode>``.

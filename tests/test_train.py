@@ -428,3 +428,15 @@ def test_metrics_json_replays_drop_later_records_and_a_corrupt_file_does_not_sto
     with pytest.warns(UserWarning, match="not valid JSON"):
         append_metrics_json(path, {"step": 125})
     assert json.loads(path.read_text()) == [{"step": 125}] and (tmp_path / "metrics.json.corrupt").exists()
+
+
+def test_a_huggingface_folder_is_accepted_as_pretrained_weights(tmp_path):
+    """model.pretrained may be a file (mit_b4.pth) or an HF nvidia/mit-b4 folder: the start-of-run
+    check must not refuse the folder (the loader reads it)."""
+    from depthnet.training.config import check_config
+
+    folder = tmp_path / "nvidia-mit-b0"
+    folder.mkdir()
+    check_config(make_cfg(tmp_path, f"model.pretrained={folder}"))
+    with pytest.raises(ConfigError, match="file or folder not found"):
+        check_config(make_cfg(tmp_path, f"model.pretrained={tmp_path / 'nope'}"))

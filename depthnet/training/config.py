@@ -43,8 +43,8 @@ def check_config(cfg: DictConfig, world_size: int = 1) -> None:
             hint = (": pass model.pretrained=/path/to/mit_b4.pth (official SegFormer ImageNet weights) or a "
                     "HuggingFace nvidia/mit-b4 checkpoint" if key == "model.pretrained" else f": pass {key}=...")
             raise ConfigError(f"{key} is required by this experiment{hint}")
-    if m.pretrained is not None and not Path(m.pretrained).is_file():
-        raise ConfigError(f"model.pretrained: file not found: {m.pretrained}")
+    if m.pretrained is not None and not Path(m.pretrained).exists():  # a file, or a HuggingFace folder
+        raise ConfigError(f"model.pretrained: file or folder not found: {m.pretrained}")
     # batches and steps
     _positive_int(t.batch_size, "trainer.batch_size")
     _positive_int(t.accumulate_grad_batches, "trainer.accumulate_grad_batches")
