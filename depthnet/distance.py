@@ -249,23 +249,22 @@ def paired_box_distances(pred, gt, box, true_distance: float | None = None) -> d
     out: dict[str, tuple[float, float] | None] = {m: None for m in BOX_METHODS}
     if clipped is None:
         return out
-    if true_distance is not None:
-        for m in BOX_METHODS:
-            est = box_distance(p, clipped, m)
-            out[m] = None if est is None else (float(true_distance), est)
-        return out
     pts = seventeen_point_pattern(clipped)
-    gv = np.asarray(g[pts[:, 1], pts[:, 0]], dtype=np.float64)
-    pv = np.asarray(p[pts[:, 1], pts[:, 0]], dtype=np.float64)
-    ok = np.isfinite(gv) & (gv > 0) & np.isfinite(pv) & (pv > 0)
-    if ok.any():
-        out["17pt"] = (float(gv[ok].mean()), float(pv[ok].mean()))
     x1, y1, x2, y2 = _pixel_range(clipped)
-    gb = np.asarray(g[y1:y2, x1:x2], dtype=np.float64)
-    pb = np.asarray(p[y1:y2, x1:x2], dtype=np.float64)
-    ok = np.isfinite(gb) & (gb > 0) & np.isfinite(pb) & (pb > 0)
-    if ok.any():
-        gs, ps = _stats(gb[ok]), _stats(pb[ok])
-        for m in ("d_min", "d_avg", "d_median"):
-            out[m] = (gs[m], ps[m])
+    measured = true_distance is not None
+    for kind, (pv, gv) in {"17pt": (p[pts[:, 1], pts[:, 0]], g[pts[:, 1], pts[:, 0]]),
+                           "box": (p[y1:y2, x1:x2].ravel(), g[y1:y2, x1:x2].ravel())}.items():
+        pv = np.asarray(pv, dtype=np.float64)
+        ok = np.isfinite(pv) & (pv > 0)
+        if not measured:  # read the prediction only where the truth is valid
+            gv = np.asarray(gv, dtype=np.float64)
+            ok &= np.isfinite(gv) & (gv > 0)
+        if not ok.any():
+            continue
+        if kind == "17pt":
+            out["17pt"] = (float(true_distance) if measured else float(gv[ok].mean()), float(pv[ok].mean()))
+        else:
+            ps, gs = _stats(pv[ok]), None if measured else _stats(gv[ok])
+            for m in ("d_min", "d_avg", "d_median"):
+                out[m] = (float(true_distance) if measured else gs[m], ps[m])
     return out

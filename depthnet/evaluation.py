@@ -119,10 +119,9 @@ def run_inference(
         ).float().cpu()
         for b, name in enumerate(names):
             pred, gt = preds[b, 0].numpy(), gts[b, 0].numpy()
-            m = acc.update(pred, gt)  # replaces non-finite values as the protocol says, and counts the image
-            bad = int((~np.isfinite(pred)).sum())
-            if bad:  # the same replacement for the saved predictions, figures and read-outs
-                pred = np.nan_to_num(pred, nan=min_depth, posinf=max_depth, neginf=min_depth)
+            # non-finite values replaced as the protocol says (and counted): the saved prediction,
+            # the figures and the read-outs below use the same clean map
+            m, pred, bad = acc.add(pred, gt)
             row = {"index": index, "name": name, **({k: m[k] for k in METRIC_KEYS} if m else {k: None for k in METRIC_KEYS})}
             row["status"] = ("ok" if not bad else "nonfinite_replaced") if m else "no_valid_pixel"
             row["nonfinite_values"] = bad

@@ -167,12 +167,3 @@ def predict_depth(
     if correction is not None:
         pred = correction.apply(pred)
     return pred
-
-
-def sanitize_prediction(pred: torch.Tensor, min_depth: float, max_depth: float) -> tuple[torch.Tensor, int]:
-    """GLPDepth/BTS convention: +inf -> max_depth, nan/-inf -> min_depth. Returns the clean
-    tensor and the number of non-finite values replaced (to be reported, not hidden)."""
-    bad = int((~torch.isfinite(pred)).sum())
-    if bad:
-        pred = torch.nan_to_num(pred, nan=min_depth, posinf=max_depth, neginf=min_depth)
-    return pred, bad

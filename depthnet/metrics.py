@@ -90,7 +90,7 @@ def compute_depth_metrics(
 
     Returns None when the image has no valid pixel (callers count it as skipped). Raises
     ValueError when shapes differ or the valid region holds a non-finite prediction
-    (see `DepthMetricAccumulator`, which counts those instead).
+    (`DepthMetricAccumulator` replaces them as the protocol says and counts the image).
     """
     pred = as_hw(pred, "prediction", dtype=None)  # no full-frame float64 copies: only the
     gt = as_hw(gt, "ground truth", dtype=None)    # valid pixels are converted below
@@ -124,6 +124,16 @@ def compute_depth_metrics(
     }
 
 
+def replace_nonfinite(pred: np.ndarray, min_depth: float, max_depth: float) -> tuple[np.ndarray, int]:
+    """The GLPDepth/BTS evaluation convention (REFERENCE §4): +inf -> max_depth, nan and -inf ->
+    min_depth. Returns the clean array (`pred` itself when nothing is replaced) and the number of
+    values replaced (to be reported, not hidden)."""
+    finite = np.isfinite(pred)
+    if finite.all():
+        return pred, 0
+    return np.nan_to_num(pred, nan=min_depth, posinf=max_depth, neginf=min_depth), int(finite.size - finite.sum())
+
+
 class DepthMetricAccumulator:
     """Running mean of per-image metrics, kept as sums so ranks can be all-reduced.
 
@@ -148,18 +158,22 @@ class DepthMetricAccumulator:
 
     def update(self, pred, gt) -> dict[str, float] | None:
         """Add one image; returns its metrics (None if it was skipped: no valid pixel)."""
+        return self.add(pred, gt)[0]
+
+    def add(self, pred, gt) -> tuple[dict[str, float] | None, np.ndarray, int]:
+        """`update`, also returning the prediction after `replace_nonfinite` and the number of
+        values replaced, so a caller that saves or reads out the prediction uses the same one."""
         pred = np.asarray(pred.detach().cpu() if hasattr(pred, "detach") else pred)
-        if not np.isfinite(pred).all():
-            self.nonfinite += 1
-            pred = np.nan_to_num(pred, nan=self.min_depth, posinf=self.max_depth, neginf=self.min_depth)
+        pred, bad = replace_nonfinite(pred, self.min_depth, self.max_depth)
+        self.nonfinite += bool(bad)
         m = compute_depth_metrics(pred, gt, min_depth=self.min_depth, max_depth=self.max_depth, crop=self.crop)
         if m is None:
             self.skipped_no_valid += 1
-            return None
+            return None, pred, bad
         for k in METRIC_KEYS:
             self.sums[k] += m[k]
         self.count += 1
-        return m
+        return m, pred, bad
 
     def update_batch(self, preds, gts) -> list[dict[str, float] | None]:
         """Add a batch (B, 1, H, W) or (B, H, W)."""

@@ -246,9 +246,19 @@ def test_dynamo_exporter_parity(b0, tmp_path):
     assert ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).get_inputs()[0].shape == ["batch", 3, "height", "width"]
 
 
-def test_reduced_precision_error_report(b0, tmp_path):
+def test_reduced_precision_error_report(b0, tmp_path, monkeypatch):
     """fp16 / int8 variants through the real config: calibration and error frames from the
-    data config (synthetic by default), errors printed and returned, metadata updated."""
+    data config (synthetic by default, read without augmentation), errors printed and
+    returned, metadata updated."""
+    import depthnet.data
+
+    real_build, built = depthnet.data.build_dataset, []
+
+    def recording_build(cfg, split, **kw):
+        built.append((split, kw.get("augment", True)))
+        return real_build(cfg, split, **kw)
+
+    monkeypatch.setattr(depthnet.data, "build_dataset", recording_build)
     _, ckpt = b0
     out = tmp_path / "rp.onnx"
     cfg = export_cfg(
@@ -259,6 +269,7 @@ def test_reduced_precision_error_report(b0, tmp_path):
     lines: list[str] = []
     results = run_export(cfg, echo=lines.append).precisions
     assert set(results) == {"fp16", "int8_dynamic", "int8_static"}
+    assert built == [("train", False), ("val", False)]  # int8_static calibration on full, unaugmented frames
     frame = sample_frames(1, 64, 96, seed=3)[0]
     for name, r in results.items():
         assert "error" not in r, r.get("error")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from depthnet.inference import FramePreprocess, fit_size, frame_to_tensor, model_input, predict_depth, sanitize_prediction
+from depthnet.inference import FramePreprocess, fit_size, frame_to_tensor, model_input, predict_depth
 from depthnet.models import build_model
 
 
@@ -58,7 +58,9 @@ def test_bad_inputs():
         frame_to_tensor(np.zeros((4, 4), np.uint8))
     with pytest.raises(ValueError, match="BGR uint8"):
         frame_to_tensor(None)
-    pred, bad = sanitize_prediction(torch.tensor([1.0, float("nan"), float("inf")]), 1e-3, 10.0)
+    from depthnet.metrics import replace_nonfinite
+
+    pred, bad = replace_nonfinite(np.array([1.0, float("nan"), float("inf")]), 1e-3, 10.0)
     assert bad == 2 and pred.tolist() == pytest.approx([1.0, 1e-3, 10.0])
 
 

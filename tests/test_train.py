@@ -440,3 +440,17 @@ def test_a_huggingface_folder_is_accepted_as_pretrained_weights(tmp_path):
     check_config(make_cfg(tmp_path, f"model.pretrained={folder}"))
     with pytest.raises(ConfigError, match="file or folder not found"):
         check_config(make_cfg(tmp_path, f"model.pretrained={tmp_path / 'nope'}"))
+
+
+def test_epoch_end_does_not_validate_a_step_the_step_schedule_just_validated(tmp_path, monkeypatch):
+    """val_every_steps=4 and val_every_epochs=1 with 4 steps per epoch both fall on step 4:
+    one validation there, not two."""
+    real, steps = loop.validate, []
+
+    def counted(run, step):
+        steps.append(step)
+        return real(run, step)
+
+    monkeypatch.setattr(loop, "validate", counted)
+    _train(tmp_path, "trainer.val_every_steps=4", "trainer.val_every_epochs=1")
+    assert steps == [4, 6]

@@ -47,8 +47,9 @@ class ConvGate(nn.Sequential):
     Eager PyTorch runs one convolution and multiplies its two channel halves. Under ONNX export
     the convolution is written as two convolutions, one per half, whose outputs are multiplied:
     the same maths, but ONNX has no views, so the one-conv form costs two Slice copies of the
-    whole 2*cout map (for the full-resolution head: 21 ms of 877 ms in ONNX Runtime at 480x640,
-    plus a layout reorder), while two convs keep ORT's blocked layout through the Mul.
+    whole 2*cout map (for the full-resolution head: 21 ms of 877 ms in ONNX Runtime at 480x640),
+    while two convs write the halves directly (ORT still reorders each out of its blocked layout
+    for the Mul, as it did the one output before).
     The state dict is the plain ``Sequential(Conv2d, SimpleGate)`` one (keys ``0.weight``, ``0.bias``).
     """
 

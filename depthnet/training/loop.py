@@ -41,7 +41,7 @@ from depthnet.metrics import HIGHER_IS_BETTER, DepthMetricAccumulator, format_me
 from depthnet.models import build_model
 from depthnet.training import distributed as D
 from depthnet.training.config import PRECISIONS, check_config, micro_batch_size
-from depthnet.training.logger import RunLogger, append_metrics_json, depth_panel, memory_mib
+from depthnet.training.logger import RunLogger, append_metrics_json, depth_panel, flatten, memory_mib
 from depthnet.training.optim import build_optimizer, build_scheduler, schedule_kwargs
 from depthnet.training.seed import (
     EpochSeededDataset,
@@ -98,7 +98,7 @@ class Run:
     run_dir: Path
     logger: RunLogger | None
     consistent: bool = True          # False while parameters are being updated
-    last_saved: tuple | None = None  # (step, best_step) of the last last.pt written by this process
+    last_saved: tuple | None = None  # counters of the last last.pt this process wrote (see save_training_checkpoint)
     config: dict[str, Any] = field(default_factory=dict)  # resolved_config(cfg), saved in checkpoints
 
     @property
@@ -265,19 +265,10 @@ RESUME_FREE_KEYS = ("resume", "resume_allow_changes", "paths.", "logger.", "task
                     "trainer.val_batch_size", "trainer.max_nonfinite", "trainer.device")
 
 
-def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(node, dict):
-        out: dict[str, Any] = {}
-        for k, v in node.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-        return out
-    return {prefix[:-1]: node}
-
-
 def config_changes(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
     """Training keys whose value differs between a checkpoint's config and this run's
     (``key: saved -> current``), leaving out `RESUME_FREE_KEYS`."""
-    a, b = _flatten(saved or {}), _flatten(current or {})
+    a, b = flatten(saved or {}), flatten(current or {})
     changes = []
     for key in sorted(set(a) | set(b)):
         if any(key == f or (f.endswith(".") and key.startswith(f)) for f in RESUME_FREE_KEYS):
@@ -408,12 +399,12 @@ def train_step(run: Run, micro_batches) -> tuple[float, float, bool, tuple]:
     cfg, device = run.cfg.trainer, run.dist.device
     accum = len(micro_batches)
     loss_sum = torch.zeros((), device=device)
+    ddp = ddp_module(run.model)
     for i, batch in enumerate(micro_batches):
         images = batch["image"].to(device, non_blocking=True)
         gts = batch["depth"].to(device, non_blocking=True)
         if cfg.channels_last:
             images = images.contiguous(memory_format=torch.channels_last)
-        ddp = ddp_module(run.model)
         sync = i == accum - 1 or ddp is None  # gradients all-reduced on the last micro-batch only
         with contextlib.nullcontext() if sync else ddp.no_sync():
             with autocast(run):
@@ -600,7 +591,8 @@ def train(cfg: DictConfig, dist: D.DistInfo) -> dict[str, Any]:
             epoch = state.epoch
             train_one_epoch(run, state, progress)
             epoch_done = state.epoch > epoch
-            if epoch_done and t.val_every_epochs and state.epoch % t.val_every_epochs == 0 and state.step < run.total_steps:
+            if (epoch_done and t.val_every_epochs and state.epoch % t.val_every_epochs == 0 and state.step < run.total_steps
+                    and state.validated_step != state.step):  # not twice when val_every_steps hit the same step
                 run_validation(run, state)
             if epoch_done:
                 save_training_checkpoint(run, state, run.ckpt_dir / "last.pt")
