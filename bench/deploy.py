@@ -50,10 +50,10 @@ from pathlib import Path
 
 import torch
 
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.precision import sample_frames
-from depthnet.deploy.stream.sources import SyntheticSource
+from depthnet.export.exporter import export_onnx
+from depthnet.export.variants import sample_frames
 from depthnet.models import build_model
+from depthnet.station.sources import SyntheticSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchargs.py, also when loaded by path
 from benchargs import count, seconds, side  # noqa: E402

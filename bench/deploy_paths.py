@@ -4,9 +4,9 @@ of one model at one frame size, the OpenVINO per-layer profile and the ground-st
 A path is one way to run a network (backend + precision) on a prepared input: what is timed is
 the network alone (`BenchPath.run`), its error is measured on whole frames (`BenchPath.predict`,
 depth in metres at the frame's size) against the same model's fp32 depth in ONNX Runtime.
-Backends: PyTorch (`depthnet.deploy.torch_runtime.TorchDepthModel`, fp32 and bf16
-channels_last), ONNX Runtime (`depthnet.deploy.onnx_runtime.OnnxDepthModel`, fp32 and the
-fp16 / int8 variants of `depthnet.deploy.precision`) and OpenVINO, called directly on the same
+Backends: PyTorch (`depthnet.runtime.torch_runtime.TorchDepthModel`, fp32 and bf16
+channels_last), ONNX Runtime (`depthnet.runtime.onnx_runtime.OnnxDepthModel`, fp32 and the
+fp16 / int8 variants of `depthnet.export.variants`) and OpenVINO, called directly on the same
 ONNX file (``INFERENCE_PRECISION_HINT`` f32 or bf16, shape fixed to the network size, one
 compile per path; int8: NNCF post-training quantisation on calibration frames, the layers it
 leaves unquantised in bf16).
@@ -32,9 +32,7 @@ import numpy as np
 import torch
 
 from depthnet.camera import fit_size
-from depthnet.deploy.frames import depth_at
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
-from depthnet.deploy.precision import (
+from depthnet.export.variants import (
     convert_fp16,
     depth_error,
     merge_errors,
@@ -42,12 +40,14 @@ from depthnet.deploy.precision import (
     quantize_int8,
     sample_frames,
 )
-from depthnet.deploy.stream.runner import RunnerOptions
-from depthnet.deploy.stream.runner import run as run_ground_station
-from depthnet.deploy.stream.sources import Frame, FrameSource
-from depthnet.deploy.torch_runtime import TorchDepthModel
 from depthnet.inference import frame_to_tensor, network_input, predict_depth
 from depthnet.models import count_parameters
+from depthnet.runtime.frames import depth_at
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.runtime.torch_runtime import TorchDepthModel
+from depthnet.station.runner import RunnerOptions
+from depthnet.station.runner import run as run_ground_station
+from depthnet.station.sources import Frame, FrameSource
 
 PRECISION_CLASS = {  # an ORT / PyTorch / OpenVINO precision -> the precision of its JSON record
     "fp32": "fp32",
@@ -602,7 +602,7 @@ class MemorySource(FrameSource):
 
 
 def ground_station_rate(model, frames: Sequence[Frame], pipeline: bool) -> dict[str, Any]:
-    """The ground station's loop (`depthnet.deploy.stream.runner.run`: box read-outs, JSON lines
+    """The ground station's loop (`depthnet.station.runner.run`: box read-outs, JSON lines
     to the null device) on ``frames`` from memory (e.g. the synthetic rooms with their boxes):
     its publication rate against 1 / inference time."""
     with open(os.devnull, "w") as out:

@@ -33,12 +33,12 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from depthnet.deploy.errors import ProviderUnavailableError  # noqa: E402
-from depthnet.deploy.exporter import export_onnx  # noqa: E402
-from depthnet.deploy.onnx_runtime import OnnxDepthModel  # noqa: E402
-from depthnet.deploy.precision import convert_fp16  # noqa: E402
-from depthnet.deploy.torch_runtime import TorchDepthModel  # noqa: E402
+from depthnet.errors import ProviderUnavailableError  # noqa: E402
+from depthnet.export.exporter import export_onnx  # noqa: E402
+from depthnet.export.variants import convert_fp16  # noqa: E402
 from depthnet.models import build_model  # noqa: E402
+from depthnet.runtime.onnx_runtime import OnnxDepthModel  # noqa: E402
+from depthnet.runtime.torch_runtime import TorchDepthModel  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchargs.py, also when loaded by path
 from benchargs import count  # noqa: E402

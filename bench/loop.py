@@ -9,7 +9,7 @@ One frame of the closed-loop simulation (`depthnet.sim`: a room with a pedestria
 paper (Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural Networks:
 Part 2, §2.4-2.5, §3.1):
 
-- ``detector``: `depthnet.deploy.detect.YoloDetector` (letterbox, ONNX Runtime - or OpenVINO in
+- ``detector``: `depthnet.runtime.detector.YoloDetector` (letterbox, ONNX Runtime - or OpenVINO in
   ``--precision`` with ``--backend openvino`` -, decode, NMS);
 - ``depth``: the depth model's ``predict`` (ONNX Runtime fp32 with the pre-processing embedded,
   as exported for the ground station; ``--backend openvino``: `OpenVinoDepthModel` on the same
@@ -44,15 +44,15 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from depthnet.deploy.control import TrackingController, bearing_rad
-from depthnet.deploy.detect import YoloDetector
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
-from depthnet.deploy.stream.boxes import Detection
-from depthnet.deploy.torch_runtime import TorchDepthModel
+from depthnet.export.exporter import export_onnx
+from depthnet.follow.controller import TrackingController, bearing_rad
 from depthnet.models import build_model, count_flops
+from depthnet.runtime.detector import YoloDetector
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.runtime.torch_runtime import TorchDepthModel
 from depthnet.sim import SimConfig, Simulation
 from depthnet.sim.loop import readout_distance
+from depthnet.station.boxes import Detection
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, also when loaded by path
 from deploy_paths import cpu_name  # noqa: E402
@@ -117,7 +117,7 @@ def depth_model(name: str, args, workdir: Path, size: tuple[int, int]):
     path = workdir / f"{name}.onnx"
     export_onnx(net, path, embed_preprocessing=True)
     if args.backend == "openvino":
-        from depthnet.deploy.openvino_runtime import OpenVinoDepthModel
+        from depthnet.runtime.openvino_runtime import OpenVinoDepthModel
 
         return OpenVinoDepthModel(path, args.precision, size=size, threads=args.threads, cache=False)
     return OnnxDepthModel(path, threads=args.threads)

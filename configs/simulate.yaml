@@ -23,7 +23,7 @@ seed: 0                  # room appearance, random detection drops, gusts
 figures: true            # PNG + PDF figures (needs matplotlib)
 out_dir: null            # default: the hydra run dir
 
-controller:              # depthnet.deploy.control.ControllerConfig; null keys: the preset's value
+controller:              # depthnet.follow.controller.ControllerConfig; null keys: the preset's value
   preset: default        # default (settles at d_desired) | paper (the printed o_desired = [D, D]: settles at sqrt(2) D)
   k_psi: null
   k_p: null

@@ -30,11 +30,11 @@ import cv2
 import numpy as np
 
 import depthnet
-from depthnet.deploy.errors import ModelInputError
-from depthnet.deploy.frames import depth_at
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
-from depthnet.deploy.stream.sources import IMAGE_EXTENSIONS, as_bgr
+from depthnet.errors import ModelInputError
 from depthnet.precision import get_precision
+from depthnet.runtime.frames import depth_at
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.station.sources import IMAGE_EXTENSIONS, as_bgr
 
 __all__ = ["COLORS", "IMAGE_EXTENSIONS", "DepthEstimator", "ImageError", "load", "read_image", "to_bgr"]
 
@@ -110,7 +110,7 @@ class DepthEstimator:
 
     @property
     def meta(self):
-        """The model's `depthnet.deploy.contract.DeployMetadata` (name, encoder, max_depth, ...)."""
+        """The model's `depthnet.runtime.contract.DeployMetadata` (name, encoder, max_depth, ...)."""
         return self.backend.meta
 
     @property
@@ -248,7 +248,7 @@ def load(
             raise FileNotFoundError(f"model not found: {path}")
         if str(device).lower() != "cpu":
             raise ValueError(f"device {device!r}: the OpenVINO backend runs on the CPU here (device='cpu')")
-        from depthnet.deploy.openvino_runtime import OpenVinoDepthModel  # the [openvino] extra
+        from depthnet.runtime.openvino_runtime import OpenVinoDepthModel  # the [openvino] extra
 
         ov_model = OpenVinoDepthModel(path, precision or "fp32", shape="dynamic", threads=threads)
         return DepthEstimator(ov_model, **options)
@@ -273,6 +273,6 @@ def load(
 
 
 def _torch_model(model, device: str, precision: str | None, threads: int | None):
-    from depthnet.deploy.torch_runtime import TorchDepthModel  # imports torch: checkpoints only
+    from depthnet.runtime.torch_runtime import TorchDepthModel  # imports torch: checkpoints only
 
     return TorchDepthModel(model, precision or "fp32", device=str(device), threads=threads)

@@ -142,7 +142,7 @@ def _export(run_export: Callable[[Any], Any], cfg: Any) -> None:
     is written), 2 on a bad checkpoint, config, input or provider."""
     from omegaconf.errors import MissingMandatoryValue
 
-    from depthnet.deploy.errors import ExportError, ModelInputError, ParityError, ProviderUnavailableError
+    from depthnet.errors import ExportError, ModelInputError, ParityError, ProviderUnavailableError
 
     try:
         run_export(cfg)
@@ -239,7 +239,7 @@ COMMANDS: dict[str, Command] = {
     ),
     "export": Command(
         "export a checkpoint to ONNX (parity-checked, reduced-precision variants) or format=pretrained (hydra)",
-        "depthnet.deploy.exporter:run_export",
+        "depthnet.export.exporter:run_export",
         ("export", "openvino"),
         config="export",
         job="onnx_export",
@@ -248,7 +248,7 @@ COMMANDS: dict[str, Command] = {
     ),
     "ground-station": Command(
         "depth and box distances from an exported model on a video, camera or image folder",
-        "depthnet.deploy.stream.cli:main",
+        "depthnet.station.cli:main",
         ("train", "openvino"),
     ),
     "calibrate": Command(
@@ -262,7 +262,7 @@ COMMANDS: dict[str, Command] = {
     ),
     "predict": Command(
         "depth maps, colour maps and point clouds for images, folders, globs and videos",
-        "depthnet.deploy.predict:main",
+        "depthnet.predict.images:main",
         ("train",),
     ),
     "simulate": Command(

@@ -1,4 +1,4 @@
-from depthnet.deploy.stream.cli import main
+from depthnet.station.cli import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -21,13 +21,13 @@ from PIL import Image
 from depthnet.api import DepthEstimator, ImageError, load, to_bgr
 from depthnet.calibration import LinearCorrection
 from depthnet.checkpoint import model_checkpoint, save_checkpoint
-from depthnet.deploy.errors import ModelInputError
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.frames import normalized_nchw
-from depthnet.deploy.onnx_runtime import OnnxDepthModel, make_session, network_part
-from depthnet.deploy.torch_runtime import TorchDepthModel
+from depthnet.errors import ModelInputError
+from depthnet.export.exporter import export_onnx
 from depthnet.inference import frame_to_tensor, predict_depth
 from depthnet.models import build_model
+from depthnet.runtime.frames import normalized_nchw
+from depthnet.runtime.onnx_runtime import OnnxDepthModel, make_session, network_part
+from depthnet.runtime.torch_runtime import TorchDepthModel
 
 ROOT = Path(__file__).resolve().parents[1]
 ODD_SIZES = [(100, 130), (481, 641)]  # neither side a multiple of 32
@@ -104,7 +104,7 @@ def test_frame_model_without_the_onnx_package_falls_back_with_a_warning(models, 
     _, _, paths = models
     monkeypatch.setitem(sys.modules, "onnx", None)  # import onnx -> ImportError
     model = OnnxDepthModel(paths["frame"])
-    with caplog.at_level("WARNING", logger="depthnet.deploy.onnx_runtime"):
+    with caplog.at_level("WARNING", logger="depthnet.runtime.onnx_runtime"):
         x, _ = model.prepare(smooth_frame(100, 130))
         depth = model.predict(smooth_frame(100, 130))
     assert x.dtype == np.uint8 and x.shape == (96, 128, 3) and depth.shape == (100, 130)
@@ -285,12 +285,12 @@ CHILD = textwrap.dedent(
     """
     import json, sys
     import numpy as np
-    import depthnet.api, depthnet.deploy.predict
+    import depthnet.api, depthnet.predict.images
 
     model, image, out = sys.argv[1:]
     est = depthnet.api.load(model)
     depth = est.predict(np.full((50, 70, 3), 128, np.uint8), flip_tta=True)
-    rc = depthnet.deploy.predict.main(["--model", model, "--input", image, "--out", out, "--quiet",
+    rc = depthnet.predict.images.main(["--model", model, "--input", image, "--out", out, "--quiet",
                                        "--format", "png16,npy,color,ply"])
     print(json.dumps({"shape": list(depth.shape), "rc": rc, "torch": "torch" in sys.modules}))
     """
@@ -321,8 +321,8 @@ def test_openvino_backend_agrees_with_onnx_runtime_at_odd_sizes(models, export, 
     """``load(..., backend="openvino")`` (and ``depthnet predict --backend openvino``): the same
     depth as ONNX Runtime at sizes that are not multiples of 32, each image at its own size."""
     pytest.importorskip("openvino")
-    from depthnet.deploy.openvino_runtime import OpenVinoDepthModel
-    from depthnet.deploy.predict import main as predict_main
+    from depthnet.predict.images import main as predict_main
+    from depthnet.runtime.openvino_runtime import OpenVinoDepthModel
 
     _, _, paths = models
     ort_est, ov_est = load(paths[export]), load(paths[export], backend="openvino")

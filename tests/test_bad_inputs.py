@@ -29,7 +29,7 @@ import torch
 
 from depthnet.checkpoint import model_checkpoint, save_checkpoint
 from depthnet.data import fixtures as fx
-from depthnet.deploy.exporter import export_onnx
+from depthnet.export.exporter import export_onnx
 from depthnet.models import build_model
 
 ROOT = Path(__file__).resolve().parents[1]

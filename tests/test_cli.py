@@ -17,12 +17,12 @@ from train_utils import TINY
 from depthnet.cli import COMMANDS, EXTRAS, config_groups
 
 ROOT = Path(__file__).resolve().parents[1]
-_DEPLOY = importlib.util.find_spec("depthnet.deploy")
-#: depthnet.deploy of this checkout (a shared venv's editable install of another checkout can resolve it elsewhere)
+_DEPLOY = importlib.util.find_spec("depthnet.station")
+#: depthnet.station of this checkout (a shared venv's editable install of another checkout can resolve it elsewhere)
 HAS_DEPLOY = _DEPLOY is not None and any(
     Path(p).is_relative_to(ROOT) for p in _DEPLOY.submodule_search_locations or ()
 )
-needs_deploy = pytest.mark.skipif(not HAS_DEPLOY, reason="depthnet.deploy not in this tree")
+needs_deploy = pytest.mark.skipif(not HAS_DEPLOY, reason="depthnet.station not in this tree")
 
 #: TINY, two steps, no validation: the shortest training run that writes checkpoints
 TWO_STEPS = [*TINY, "trainer.max_steps=2", "trainer.val_every_steps=null", "logger.image_every_steps=null"]

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from depthnet.camera import PAPER_FOCAL, PAPER_WIDTH
-from depthnet.deploy.control import (
+from depthnet.follow.controller import (
     SEARCH,
     TRACK,
     Command,
@@ -21,7 +21,7 @@ from depthnet.deploy.control import (
     iou,
     wrap_angle,
 )
-from depthnet.deploy.stream.boxes import Detection
+from depthnet.station.boxes import Detection
 
 DT = 1.0 / 30.0
 HALF_FOV = math.atan2(PAPER_WIDTH / 2.0, PAPER_FOCAL)  # 24.5 deg
@@ -267,7 +267,7 @@ def test_config_validation():
 
 
 def test_module_is_torch_free():
-    import depthnet.deploy.control as mod
+    import depthnet.follow.controller as mod
 
     tree = ast.parse(Path(mod.__file__).read_text())
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]

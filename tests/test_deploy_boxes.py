@@ -11,10 +11,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from depthnet.deploy.stream.boxes import BoxesFileError, BoxIndex
-from depthnet.deploy.stream.runner import RunnerOptions, run
-from depthnet.deploy.stream.sources import Frame, FrameSource
 from depthnet.distance import box_distance
+from depthnet.station.boxes import BoxesFileError, BoxIndex
+from depthnet.station.runner import RunnerOptions, run
+from depthnet.station.sources import Frame, FrameSource
 
 
 def write(path: Path, lines: list) -> Path:

@@ -18,15 +18,15 @@ import torch
 from onnx import helper, numpy_helper
 
 from depthnet.calibration import LinearCorrection
-from depthnet.deploy.contract import read_metadata
-from depthnet.deploy.errors import ModelInputError
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
-from depthnet.deploy.stream.boxes import Detection
-from depthnet.deploy.stream.runner import RunnerOptions, run
-from depthnet.deploy.stream.sources import Frame, FrameSource
 from depthnet.distance import BOX_METHODS, box_distance, horizontal_distance
+from depthnet.errors import ModelInputError
+from depthnet.export.exporter import export_onnx
 from depthnet.models import build_model
+from depthnet.runtime.contract import read_metadata
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.station.boxes import Detection
+from depthnet.station.runner import RunnerOptions, run
+from depthnet.station.sources import Frame, FrameSource
 
 H, W = 64, 96
 PAPER = LinearCorrection(1.29, -0.89)  # D_c <= 0 for every read-out D >= 1.29 / 0.89 = 1.449 m

@@ -15,14 +15,14 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from depthnet.checkpoint import is_onnx_file, load_checkpoint, model_checkpoint, save_checkpoint
-from depthnet.deploy.contract import read_metadata
-from depthnet.deploy.errors import ModelInputError
-from depthnet.deploy.exporter import export_onnx, run_export
-from depthnet.deploy.precision import check_precisions
-from depthnet.deploy.stream.runner import RunnerOptions, run
-from depthnet.deploy.stream.sources import Frame, FrameSource
-from depthnet.deploy.torch_runtime import TorchDepthModel
+from depthnet.errors import ModelInputError
+from depthnet.export.exporter import export_onnx, run_export
+from depthnet.export.variants import check_precisions
 from depthnet.models import build_model
+from depthnet.runtime.contract import read_metadata
+from depthnet.runtime.torch_runtime import TorchDepthModel
+from depthnet.station.runner import RunnerOptions, run
+from depthnet.station.sources import Frame, FrameSource
 
 ROOT = Path(__file__).resolve().parents[1]
 

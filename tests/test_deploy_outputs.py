@@ -16,15 +16,15 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-import depthnet.deploy.stream.video as video_module
+import depthnet.station.video as video_module
 from depthnet.checkpoint import model_checkpoint, save_checkpoint
-from depthnet.deploy.errors import OutputPathError
-from depthnet.deploy.exporter import ExportError, export_onnx, run_export
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
-from depthnet.deploy.outputs import check_output_path
-from depthnet.deploy.stream.runner import RunnerOptions, run
-from depthnet.deploy.stream.sources import Frame, FrameSource
+from depthnet.errors import OutputPathError
+from depthnet.export.exporter import ExportError, export_onnx, run_export
+from depthnet.files import check_output_path
 from depthnet.models import build_model
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.station.runner import RunnerOptions, run
+from depthnet.station.sources import Frame, FrameSource
 
 ROOT = Path(__file__).resolve().parents[1]
 H, W = 64, 96
@@ -246,7 +246,7 @@ def test_export_output_checked_before_the_checkpoint_loads(tmp_path):
 def test_export_cleanup_never_masks_the_original_error(checkpoint, tmp_path, monkeypatch):
     import onnx
 
-    import depthnet.deploy.exporter as export_module
+    import depthnet.export.exporter as export_module
 
     def broken_check(path):
         raise onnx.checker.ValidationError("simulated checker failure")

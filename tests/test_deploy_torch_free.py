@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import torch
 
-from depthnet.deploy.exporter import export_onnx
+from depthnet.export.exporter import export_onnx
 from depthnet.models import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,11 +23,11 @@ CHILD = textwrap.dedent(
     """
     import json, sys
 
-    import depthnet.deploy, depthnet.deploy.stream.cli, depthnet.deploy.stream.runner, depthnet.deploy.stream.sources
+    import depthnet.runtime, depthnet.station.cli, depthnet.station.runner, depthnet.station.sources
 
     imported = "torch" in sys.modules
     model, folder, boxes, out, summary = sys.argv[1:]
-    rc = depthnet.deploy.stream.cli.main(
+    rc = depthnet.station.cli.main(
         ["--model", model, "--source", folder, "--boxes", boxes, "--out", out, "--summary", summary,
          "--log-every", "0"]
     )

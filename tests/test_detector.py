@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from depthnet.deploy.detect import COCO_NAMES, DetectorError, YoloDetector, letterbox, output_layout
+from depthnet.runtime.detector import COCO_NAMES, DetectorError, YoloDetector, letterbox, output_layout
 
 C = 80
 
@@ -182,7 +182,7 @@ def test_darknet_files_and_unknown_outputs_are_refused(tmp_path):
 def test_coco_names_and_torch_free_module():
     assert len(COCO_NAMES) == 80 and COCO_NAMES[0] == "person" and COCO_NAMES[2] == "car"
     assert COCO_NAMES[79] == "toothbrush"
-    import depthnet.deploy.detect as mod
+    import depthnet.runtime.detector as mod
 
     tree = ast.parse(Path(mod.__file__).read_text())
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]

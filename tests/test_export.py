@@ -21,14 +21,14 @@ from hydra import compose, initialize_config_dir
 from depthnet.calibration import LinearCorrection
 from depthnet.camera import fit_size
 from depthnet.checkpoint import model_checkpoint, save_checkpoint
-from depthnet.deploy.contract import DeployMetadata, config_sha256, read_metadata
-from depthnet.deploy.errors import ModelInputError, ParityError, ProviderUnavailableError
-from depthnet.deploy.exporter import export_onnx, run_export
-from depthnet.deploy.graph import round_to_multiple
-from depthnet.deploy.onnx_runtime import OnnxDepthModel, make_session
-from depthnet.deploy.precision import format_precision_table, sample_frames
+from depthnet.errors import ModelInputError, ParityError, ProviderUnavailableError
+from depthnet.export.exporter import export_onnx, run_export
+from depthnet.export.graph import round_to_multiple
+from depthnet.export.variants import format_precision_table, sample_frames
 from depthnet.inference import FramePreprocess, frame_to_tensor, predict_depth
 from depthnet.models import build_model
+from depthnet.runtime.contract import DeployMetadata, config_sha256, read_metadata
+from depthnet.runtime.onnx_runtime import OnnxDepthModel, make_session
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = [[64, 96], [96, 128]]
@@ -229,7 +229,7 @@ def test_unknown_precision_fails_before_the_export(b0, tmp_path):
 def test_failed_check_leaves_no_model_behind(b0, tmp_path, monkeypatch):
     import onnx
 
-    import depthnet.deploy.exporter as export_module
+    import depthnet.export.exporter as export_module
 
     def broken_check(path):
         raise onnx.checker.ValidationError("simulated checker failure")
@@ -363,8 +363,8 @@ def test_unavailable_provider_is_a_clear_error(fp32_export):
 
 
 def test_torch_depth_model_is_the_shared_inference_path(tmp_path):
-    from depthnet.deploy.runtime import load_deploy_model
-    from depthnet.deploy.torch_runtime import TorchDepthModel
+    from depthnet.runtime.loader import load_deploy_model
+    from depthnet.runtime.torch_runtime import TorchDepthModel
 
     torch.manual_seed(0)
     net = build_model("depthnet_b0").eval()

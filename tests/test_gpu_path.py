@@ -15,9 +15,10 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from depthnet.deploy.errors import ProviderUnavailableError
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.onnx_runtime import (
+from depthnet.errors import ProviderUnavailableError
+from depthnet.export.exporter import export_onnx
+from depthnet.models import build_model
+from depthnet.runtime.onnx_runtime import (
     PROVIDERS,
     OnnxDepthModel,
     make_session,
@@ -25,7 +26,6 @@ from depthnet.deploy.onnx_runtime import (
     provider_options,
     trt_cache_dir,
 )
-from depthnet.models import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
 NO_CUDA_EP = (

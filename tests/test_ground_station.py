@@ -17,14 +17,14 @@ import pytest
 import torch
 
 from depthnet.calibration import LinearCorrection
-from depthnet.deploy.errors import ModelInputError
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
-from depthnet.deploy.stream.boxes import BoxesFileError, BoxIndex, Detection
-from depthnet.deploy.stream.runner import RunnerOptions, resolve_correction, run
-from depthnet.deploy.stream.sources import CaptureSource, FolderSource, Frame, FrameSource, SyntheticSource
 from depthnet.distance import box_distance
+from depthnet.errors import ModelInputError
+from depthnet.export.exporter import export_onnx
 from depthnet.models import build_model
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.station.boxes import BoxesFileError, BoxIndex, Detection
+from depthnet.station.runner import RunnerOptions, resolve_correction, run
+from depthnet.station.sources import CaptureSource, FolderSource, Frame, FrameSource, SyntheticSource
 from depthnet.synthetic import render_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -292,7 +292,7 @@ class StubSource(FrameSource):
         self.images = images
 
     def __iter__(self):
-        from depthnet.deploy.stream.sources import as_bgr
+        from depthnet.station.sources import as_bgr
 
         for i, raw in enumerate(self.images):
             image, reason = as_bgr(raw)

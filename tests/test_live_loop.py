@@ -14,9 +14,9 @@ import pytest
 import torch
 from test_detector import ROWS, Planted, expected, export, planted
 
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.stream.cli import main
+from depthnet.export.exporter import export_onnx
 from depthnet.models import build_model
+from depthnet.station.cli import main
 
 H, W = 64, 96
 SIDE = 64  # the detector's input: frames are letterboxed 96x64 -> 64x43

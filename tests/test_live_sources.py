@@ -17,11 +17,12 @@ import numpy as np
 import pytest
 import torch
 
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.stream.box_stream import BoxStream, parse_boxes_line
-from depthnet.deploy.stream.boxes import BoxesFileError
-from depthnet.deploy.stream.runner import RunnerOptions, run
-from depthnet.deploy.stream.sources import (
+from depthnet.export.exporter import export_onnx
+from depthnet.models import build_model
+from depthnet.station.box_stream import BoxStream, parse_boxes_line
+from depthnet.station.boxes import BoxesFileError
+from depthnet.station.runner import RunnerOptions, run
+from depthnet.station.sources import (
     CaptureSource,
     FolderSource,
     Frame,
@@ -29,8 +30,7 @@ from depthnet.deploy.stream.sources import (
     NewestFrameSource,
     open_source,
 )
-from depthnet.deploy.stream.summary import Summary
-from depthnet.models import build_model
+from depthnet.station.summary import Summary
 
 H, W = 64, 96
 TIMEOUT = 5.0
@@ -243,7 +243,7 @@ def onnx_model(tmp_path_factory):
 
 
 def test_boxes_on_stdin_through_the_cli(onnx_model, tmp_path, monkeypatch):
-    from depthnet.deploy.stream.cli import main
+    from depthnet.station.cli import main
 
     folder = tmp_path / "frames"
     folder.mkdir()

@@ -18,10 +18,10 @@ from hydra import compose, initialize_config_dir
 from tqdm import tqdm
 
 from depthnet.checkpoint import model_checkpoint, save_checkpoint
-from depthnet.deploy.exporter import run_export
-from depthnet.deploy.stream import cli
+from depthnet.export.exporter import run_export
 from depthnet.logs import FILE_ONLY, LogWriter, logging_to
 from depthnet.models import build_model
+from depthnet.station import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 log = logging.getLogger("depthnet.tests")
@@ -122,7 +122,7 @@ def test_export_log_next_to_the_model(frame_model, capsys):
 
 
 def test_failed_parity_keeps_its_log_next_to_the_kept_model(b0_ckpt, tmp_path, capsys):
-    from depthnet.deploy.errors import ParityError
+    from depthnet.errors import ParityError
 
     out = tmp_path / "m.onnx"
     cfg = _export_cfg(

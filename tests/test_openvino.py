@@ -1,4 +1,4 @@
-"""The OpenVINO backend (depthnet.deploy.openvino_runtime) and NNCF int8 (depthnet.deploy.nncf_quant):
+"""The OpenVINO backend (depthnet.runtime.openvino_runtime) and NNCF int8 (depthnet.export.nncf_quant):
 parity with ONNX Runtime, bf16 error, the compiled-model cache, static / dynamic shapes, the
 backend dispatch, the export-time parity and the ground station on --backend openvino.
 Random-init MiT-B0 at 64x96 (the error of int8 on trained weights is measured in docs/runtime.md)."""
@@ -18,17 +18,17 @@ from hydra import compose, initialize_config_dir
 pytest.importorskip("openvino")
 
 from depthnet.checkpoint import model_checkpoint, save_checkpoint  # noqa: E402
-from depthnet.deploy.errors import ModelInputError, ParityError  # noqa: E402
-from depthnet.deploy.exporter import export_onnx, run_export  # noqa: E402
-from depthnet.deploy.onnx_runtime import OnnxDepthModel  # noqa: E402
-from depthnet.deploy.openvino_runtime import (  # noqa: E402
+from depthnet.errors import ModelInputError, ParityError  # noqa: E402
+from depthnet.export.exporter import export_onnx, run_export  # noqa: E402
+from depthnet.export.variants import depth_error, sample_frames  # noqa: E402
+from depthnet.models import build_model  # noqa: E402
+from depthnet.runtime.loader import default_backend, load_deploy_model  # noqa: E402
+from depthnet.runtime.onnx_runtime import OnnxDepthModel  # noqa: E402
+from depthnet.runtime.openvino_runtime import (  # noqa: E402
     OpenVinoDepthModel,
     default_cache_dir,
     openvino_parity,
 )
-from depthnet.deploy.precision import depth_error, sample_frames  # noqa: E402
-from depthnet.deploy.runtime import default_backend, load_deploy_model  # noqa: E402
-from depthnet.models import build_model  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 H, W = 64, 96
@@ -173,7 +173,7 @@ def test_export_checks_openvino_parity(net, tmp_path):
 
 
 def test_openvino_parity_failure_fails_the_export(net, tmp_path, monkeypatch):
-    import depthnet.deploy.exporter as exporter
+    import depthnet.export.exporter as exporter
 
     def disagree(onnx_path, meta, parity_cfg, echo, provider="cpu"):
         return [{"height": 64, "width": 96, "batch": 1, "max_abs_m": 0.5, "ok": False, "ov_ms": 1.0}]
@@ -191,7 +191,7 @@ def test_openvino_parity_failure_fails_the_export(net, tmp_path, monkeypatch):
 
 
 def test_ground_station_on_openvino(onnx_models, tmp_path, capsys):
-    from depthnet.deploy.stream.cli import main
+    from depthnet.station.cli import main
 
     plain, _ = onnx_models
     out = tmp_path / "out.jsonl"
@@ -217,7 +217,7 @@ def test_ground_station_on_openvino(onnx_models, tmp_path, capsys):
 
 def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
     pytest.importorskip("nncf")
-    from depthnet.deploy.nncf_quant import format_nncf_table, make_nncf_variants, nncf_variant_path
+    from depthnet.export.nncf_quant import format_nncf_table, make_nncf_variants, nncf_variant_path
 
     plain, _ = onnx_models
     src = tmp_path / "plain.onnx"
@@ -252,7 +252,7 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
 
 def test_nncf_cli_refuses_bad_counts(capsys):
     pytest.importorskip("nncf")
-    from depthnet.deploy.nncf_quant import main
+    from depthnet.export.nncf_quant import main
 
     for bad in (["--eval-frames", "0"], ["--max-drop", "0"], ["--variants", "int4"]):
         with pytest.raises(SystemExit) as exc:

@@ -29,8 +29,8 @@ import depthnet
 from depthnet.cli import COMMANDS, EXTRAS
 
 ROOT = Path(__file__).resolve().parents[1]
-_DEPLOY = importlib.util.find_spec("depthnet.deploy")
-#: depthnet.deploy of this checkout (a shared venv's editable install of another checkout can resolve it elsewhere)
+_DEPLOY = importlib.util.find_spec("depthnet.station")
+#: depthnet.station of this checkout (a shared venv's editable install of another checkout can resolve it elsewhere)
 HAS_DEPLOY = _DEPLOY is not None and any(
     Path(p).is_relative_to(ROOT) for p in _DEPLOY.submodule_search_locations or ()
 )
@@ -237,7 +237,7 @@ def test_base_install_has_no_torch_and_names_the_extras(base_venv, tmp_path):
     assert no_torch.returncode != 0 and "No module named 'torch'" in no_torch.stderr
     sh(base_venv, "-c", "import depthnet, depthnet.cli, numpy, cv2, onnxruntime, yaml, tqdm")
     if HAS_DEPLOY:
-        sh(base_venv, "-c", "import depthnet, depthnet.deploy")
+        sh(base_venv, "-c", "import depthnet, depthnet.runtime, depthnet.station, depthnet.follow")
     cli = base_venv.parent / "depthnet"
     assert "ground-station" in sh(cli, "--help", cwd=tmp_path).stdout
     for name, extra in (("train", "train"), ("evaluate", "train"), ("export", "export")):
@@ -251,7 +251,7 @@ def test_base_install_has_no_torch_and_names_the_extras(base_venv, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not HAS_DEPLOY, reason="depthnet.deploy not in this tree")
+@pytest.mark.skipif(not HAS_DEPLOY, reason="depthnet.station not in this tree")
 def test_base_install_runs_the_ground_station_on_an_onnx_model(base_venv, tmp_path):
     import cv2
     import numpy as np
@@ -259,7 +259,7 @@ def test_base_install_runs_the_ground_station_on_an_onnx_model(base_venv, tmp_pa
     from hydra import compose, initialize_config_dir
 
     from depthnet.checkpoint import model_checkpoint, save_checkpoint
-    from depthnet.deploy.exporter import run_export
+    from depthnet.export.exporter import run_export
     from depthnet.models import build_model
 
     torch.manual_seed(0)

@@ -1,4 +1,4 @@
-"""The ground station's overlapped loop (`depthnet.deploy.stream.pipeline`): the same lines as the
+"""The ground station's overlapped loop (`depthnet.station.pipeline`): the same lines as the
 sequential loop on in-order sources, a publication rate that reaches 1 / inference time on a
 stream faster than the model, the detector beside the depth, errors raised in the caller."""
 
@@ -16,15 +16,17 @@ import numpy as np
 import pytest
 import torch
 
-from depthnet.deploy.control import ControllerConfig, TrackingController
-from depthnet.deploy.errors import ModelInputError, OutputWriteError
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
-from depthnet.deploy.stream.boxes import Detection
-from depthnet.deploy.stream.cli import main
-from depthnet.deploy.stream.pipeline import Handoff, HandoffClosed, Overlap
-from depthnet.deploy.stream.runner import RunnerOptions, pipelined, run
-from depthnet.deploy.stream.sources import (
+from depthnet.errors import ModelInputError, OutputWriteError
+from depthnet.export.exporter import export_onnx
+from depthnet.follow.controller import ControllerConfig, TrackingController
+from depthnet.models import build_model
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.station.boxes import Detection
+from depthnet.station.cli import main
+from depthnet.station.live import Tracking
+from depthnet.station.pipeline import Handoff, HandoffClosed, Overlap
+from depthnet.station.runner import RunnerOptions, pipelined, run
+from depthnet.station.sources import (
     CaptureSource,
     FolderSource,
     Frame,
@@ -32,8 +34,6 @@ from depthnet.deploy.stream.sources import (
     NewestFrameSource,
     SyntheticSource,
 )
-from depthnet.deploy.stream.tracking import Tracking
-from depthnet.models import build_model
 
 H, W = 64, 96
 TIMING_KEYS = ("latency_ms", "queue_ms", "detect_ms")

@@ -41,7 +41,7 @@ def test_importing_the_deployment_modules_does_not_import_matplotlib():
     child = textwrap.dedent(
         """
         import sys
-        import depthnet.plots, depthnet.viz, depthnet.calibration, depthnet.deploy.stream.cli
+        import depthnet.plots, depthnet.viz, depthnet.calibration, depthnet.station.cli
         print("matplotlib" in sys.modules)
         """
     )

@@ -1,4 +1,4 @@
-"""``depthnet predict`` (`depthnet.deploy.predict.main`) on an exported B0: a folder with a
+"""``depthnet predict`` (`depthnet.predict.images.main`) on an exported B0: a folder with a
 corrupt image, the 16-bit PNG / .npy against `predict`, the .ply header, point count and
 coordinates against the intrinsics, the colour bar, videos, globs, exit statuses."""
 
@@ -13,10 +13,10 @@ import torch
 
 from depthnet.api import load
 from depthnet.camera import depth_to_mm_uint16, intrinsics
-from depthnet.deploy.exporter import export_onnx
-from depthnet.deploy.pointcloud import backproject, camera_matrix, read_ply, write_ply
-from depthnet.deploy.predict import colorbar_image, expand_inputs, main, nice_step
+from depthnet.export.exporter import export_onnx
 from depthnet.models import build_model
+from depthnet.predict.images import colorbar_image, expand_inputs, main, nice_step
+from depthnet.predict.pointcloud import backproject, camera_matrix, read_ply, write_ply
 from depthnet.viz import colorize_depth
 
 

@@ -22,7 +22,7 @@ from train_utils import make_cfg, state_dicts_equal
 
 import depthnet
 from depthnet.checkpoint import model_checkpoint, save_checkpoint
-from depthnet.deploy.exporter import run_export
+from depthnet.export.exporter import run_export
 from depthnet.models import DepthNetwork, build_model, from_pretrained, is_pretrained_dir, list_models
 from depthnet.models.card import SEGFORMER_LICENSE
 from depthnet.models.hub import CARD_NAME, CONFIG_NAME, WEIGHTS_NAME

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from depthnet.deploy.stream.boxes import Detection
-from depthnet.deploy.stream.transport import LineReader, UdpCommandSender, parse_url
+from depthnet.station.boxes import Detection
+from depthnet.station.transport import LineReader, UdpCommandSender, parse_url
 
 TIMEOUT = 5.0
 
@@ -165,7 +165,7 @@ def test_commands_read_back_by_a_line_reader():
 
 
 def test_module_is_torch_free():
-    import depthnet.deploy.stream.transport as mod
+    import depthnet.station.transport as mod
 
     tree = ast.parse(Path(mod.__file__).read_text())
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from depthnet.deploy.correction import corrected_distance
 from depthnet.distance import READOUTS, paired_box_distances
+from depthnet.follow.correction import corrected_distance
 
 
 def target_records_for(

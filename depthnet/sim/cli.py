@@ -65,7 +65,7 @@ def depth_source(cfg: Any):
         return OracleDepth()
     if not cfg.model_path:
         raise ValueError("depth=model needs model_path=PATH (a depthnet checkpoint .pt or an exported .onnx)")
-    from depthnet.deploy.runtime import load_deploy_model
+    from depthnet.runtime.loader import load_deploy_model
 
     model = load_deploy_model(
         cfg.model_path, provider=cfg.provider, threads=cfg.threads, precision=cfg.precision
@@ -78,7 +78,7 @@ def detector_for(cfg: Any):
     """None (the renderer's true box) or a `YoloDetector` for ``detector=PATH``."""
     if not cfg.detector:
         return None
-    from depthnet.deploy.detect import YoloDetector
+    from depthnet.runtime.detector import YoloDetector
 
     classes = _plain(cfg.detector_classes)
     return YoloDetector(

@@ -3,7 +3,7 @@
 State: position (x, y) in the simulation frame (metres) and yaw psi (radians, from +x towards
 +y, the controller's convention); the camera rides at a fixed ``height`` with a fixed
 ``pitch_down_deg``. Between control steps the drone follows the latest command
-(``p_c``, ``psi_c`` of `depthnet.deploy.control.Command`) as an autopilot with first-order
+(``p_c``, ``psi_c`` of `depthnet.follow.controller.Command`) as an autopilot with first-order
 responses would::
 
     v      = clip((p_c - p) / tau_pos, max_speed) + w(t)        (w: the disturbance velocity)
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from depthnet.deploy.control import wrap_angle
+from depthnet.follow.controller import wrap_angle
 
 DISTURBANCES = ("none", "push", "gusts")
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from depthnet.deploy.control import SEARCH, TRACK
+from depthnet.follow.controller import SEARCH, TRACK
 
 FIGURES = ("trajectory", "distance", "bearing", "modes")
 

@@ -5,16 +5,16 @@ One control step at simulated time t (`Simulation.step`):
 1. render the room and the pedestrian from the drone's camera (`depthnet.synthetic.render_view`):
    RGB frame, true z-depth, the pedestrian's tight box of visible pixels and its pixel mask;
 2. boxes: the pedestrian's true box labelled ``person`` (score 1), or a YOLO detector's boxes
-   (`depthnet.deploy.detect.YoloDetector`) when one is given; then the detection events of the
+   (`depthnet.runtime.detector.YoloDetector`) when one is given; then the detection events of the
    scenario: a box dropped at random with probability ``detection.drop_prob`` (one draw per
    step, seeded), and no box at all during ``detection.blackouts`` (the target lost: hidden);
 3. depth: the true depth (``oracle``) or a network's (`ModelDepth`: a checkpoint or ONNX model
-   from `depthnet.deploy.runtime.load_deploy_model`, the correction D_c = c_o + c_s D applied as
+   from `depthnet.runtime.loader.load_deploy_model`, the correction D_c = c_o + c_s D applied as
    the ground station does);
 4. read-out per box: the distance by ``readout`` (`depthnet.distance.box_distance`, default the
    paper's 17-point pattern), D_XY = D cos(pitch + mount offset) and the bearing
-   psi_r = atan2(W/2 - x_obj, f_x) (`depthnet.deploy.control.bearing_rad`);
-5. the tracking controller (`depthnet.deploy.control.TrackingController`) -> psi_c, p_c;
+   psi_r = atan2(W/2 - x_obj, f_x) (`depthnet.follow.controller.bearing_rad`);
+5. the tracking controller (`depthnet.follow.controller.TrackingController`) -> psi_c, p_c;
 6. the drone follows the command for one control period (`depthnet.sim.drone.Drone`).
 
 Simulated time is decoupled from wall time: ``timing="fixed"`` advances it by
@@ -46,12 +46,12 @@ from typing import Any
 import numpy as np
 
 from depthnet.camera import PAPER_FOCAL
-from depthnet.deploy.control import ControllerConfig, TrackingController, bearing_rad
-from depthnet.deploy.correction import corrected_distance, resolve_correction
-from depthnet.deploy.stream.boxes import Detection
 from depthnet.distance import BOX_METHODS, box_distance, horizontal_distance
+from depthnet.follow.controller import ControllerConfig, TrackingController, bearing_rad
+from depthnet.follow.correction import corrected_distance, resolve_correction
 from depthnet.sim.drone import Disturbance, DisturbanceConfig, Drone, DroneConfig
 from depthnet.sim.world import PedestrianConfig, RoomConfig, World
+from depthnet.station.boxes import Detection
 from depthnet.synthetic import CameraPose, render_view
 
 TIMINGS = ("fixed", "measured")

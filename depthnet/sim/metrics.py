@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from depthnet.deploy.control import SEARCH, TRACK, ControllerConfig
+from depthnet.follow.controller import SEARCH, TRACK, ControllerConfig
 
 SUMMARY_KEYS = (
     "time_to_acquire_s",
@@ -50,7 +50,7 @@ SUMMARY_KEYS = (
 
 
 def settle_distance(cfg: ControllerConfig) -> float:
-    """Where the P-law settles: |o_desired| / K_p (`depthnet.deploy.control`): D_desired for the
+    """Where the P-law settles: |o_desired| / K_p (`depthnet.follow.controller`): D_desired for the
     standoff and bearing offsets, sqrt(2) D_desired for the paper's printed offset."""
     if cfg.offset in ("standoff", "bearing"):
         norm = float(cfg.d_desired)

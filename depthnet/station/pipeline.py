@@ -1,6 +1,6 @@
 """The ground station's loop overlapped: reading, inference and read-out + output in their own threads.
 
-`depthnet.deploy.stream.runner.run` hands this module its step functions; the stages run as
+`depthnet.station.runner.run` hands this module its step functions; the stages run as
 
 - **read** (thread ``gs-read``, in-order sources only): the source's next frame, i.e. the file
   or video decode; it reads one frame ahead of the inference;
@@ -12,7 +12,7 @@
 
 Each hand-off is bounded (`Handoff`, one item): a stage that runs ahead waits, so at most one
 frame sits between two stages and nothing is dropped. A newest-frame source
-(`depthnet.deploy.stream.sources.NewestFrameSource`: a camera, a live stream, ``--realtime``)
+(`depthnet.station.sources.NewestFrameSource`: a camera, a live stream, ``--realtime``)
 already decodes in its own reader thread and keeps only the newest frame; reading ahead of the
 inference would only age the frame, so there the inference stage takes the newest frame itself
 when it is ready for one. Frames, skipped frames (``image`` None) and the end of the source
@@ -33,7 +33,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
-from depthnet.deploy.stream.sources import Frame
+from depthnet.station.sources import Frame
 
 __all__ = ["Handoff", "HandoffClosed", "Overlap", "run_stages"]
 

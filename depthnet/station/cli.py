@@ -15,7 +15,7 @@ SRC: a video file, an image folder, a camera index (0), a stream URL, or ``synth
 read by a thread that keeps only the newest frame (``--realtime`` plays files that way too);
 ``--boxes -`` / ``--boxes udp://HOST:PORT`` stream the detections, ``--detector`` runs YOLO in
 the loop, ``--control`` / ``--commands udp://HOST:PORT`` the tracking controller (docs/tracking.md). Schemas of the boxes file
-and of the output lines: depthnet/deploy/stream/boxes.py, depthnet/deploy/stream/runner.py and
+and of the output lines: depthnet/station/boxes.py, depthnet/station/runner.py and
 docs/deployment.md. Exit status:
 
 * 0: the source ended (or --max-frames, or Ctrl-C), even with skipped frames;
@@ -39,22 +39,22 @@ import sys
 from pathlib import Path
 
 from depthnet.calibration import LinearCorrection
-from depthnet.deploy.errors import (
+from depthnet.distance import BOX_METHODS
+from depthnet.errors import (
     ModelInputError,
     OutputPathError,
     OutputWriteError,
     ProviderUnavailableError,
 )
-from depthnet.deploy.outputs import check_output_path
-from depthnet.deploy.runtime import BACKENDS, load_deploy_model
-from depthnet.deploy.stream.boxes import DEFAULT_FPS, BoxesFileError
-from depthnet.deploy.stream.live_options import add_live_arguments, build_tracking, close_live, open_boxes
-from depthnet.deploy.stream.runner import RunnerOptions, run
-from depthnet.deploy.stream.sources import SourceError, open_source
-from depthnet.deploy.stream.video import probe_video_writer
-from depthnet.distance import BOX_METHODS
+from depthnet.files import check_output_path
 from depthnet.logs import LogWriter, logging_to
 from depthnet.precision import names
+from depthnet.runtime.loader import BACKENDS, load_deploy_model
+from depthnet.station.boxes import DEFAULT_FPS, BoxesFileError
+from depthnet.station.options import add_live_arguments, build_tracking, close_live, open_boxes
+from depthnet.station.runner import RunnerOptions, run
+from depthnet.station.sources import SourceError, open_source
+from depthnet.station.video import probe_video_writer
 
 log = logging.getLogger(__name__)
 

@@ -25,7 +25,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from depthnet.deploy.stream.boxes import DEFAULT_FPS, Detection
+from depthnet.station.boxes import DEFAULT_FPS, Detection
 from depthnet.synthetic import frame_seed, render_scene
 
 __all__ = [

@@ -3,7 +3,7 @@
 The pedestrian-following system of the network's paper (Indoor Pedestrian-Following System by
 a Drone with Edge Computing and Neural Networks: Part 2, §2.5, §3.1) runs YOLO and the depth
 network on the ground-control PC, reads the target's distance and bearing, and sends the P-type
-controller's commands to the drone. `depthnet.deploy.stream.runner.run` calls the functions of
+controller's commands to the drone. `depthnet.station.runner.run` calls the functions of
 this module once per frame, with ``tracking=None`` for a plain depth run:
 
 - :func:`detect` - with a detector (``--detector``), its boxes replace the source's;
@@ -12,11 +12,11 @@ this module once per frame, with ``tracking=None`` for a plain depth run:
 - :func:`latency_ms` - capture -> publication, so a queue in front of the runner shows;
 - :func:`finish` - frames dropped by a live source and the live counters into the summary.
 
-The controller (`depthnet.deploy.control.TrackingController`) knows nothing of transports; the
+The controller (`depthnet.follow.controller.TrackingController`) knows nothing of transports; the
 command goes out as one JSON datagram (``--commands udp://HOST:PORT``,
-`depthnet.deploy.stream.transport.UdpCommandSender`). Without the drone's odometry the controller
+`depthnet.station.transport.UdpCommandSender`). Without the drone's odometry the controller
 runs in the drone's body frame (p_d = 0, psi_d = 0 at each frame, setpoints relative to the pose
-at capture; `depthnet.deploy.control`). Schemas: docs/tracking.md.
+at capture; `depthnet.follow.controller`). Schemas: docs/tracking.md.
 """
 
 from __future__ import annotations
@@ -27,9 +27,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from depthnet.deploy.control import Command, Measurement, TrackingController
-from depthnet.deploy.stream.boxes import Detection
-from depthnet.deploy.stream.sources import Frame
+from depthnet.follow.controller import Command, Measurement, TrackingController
+from depthnet.station.boxes import Detection
+from depthnet.station.sources import Frame
 
 __all__ = ["Tracking", "detect", "finish", "latency_ms", "line_fields", "measurements"]
 
@@ -40,7 +40,7 @@ REPORT_FIRST = 5  # detector errors logged one by one, then only counted
 class Tracking:
     """What runs around the depth model in the live loop (each part optional).
 
-    ``detector``: a callable BGR frame -> [Detection] (e.g. `depthnet.deploy.detect.YoloDetector`);
+    ``detector``: a callable BGR frame -> [Detection] (e.g. `depthnet.runtime.detector.YoloDetector`);
     ``controller``: the tracking controller; ``commands``: an object with ``send(dict) -> bool``
     (`UdpCommandSender`), each command goes out as one datagram; ``track_labels``: the box labels
     the controller may follow (None: every box of the frame).

@@ -31,7 +31,7 @@ from typing import Any
 import depthnet
 from depthnet.calibration import LinearCorrection
 from depthnet.camera import SIZE_MULTIPLE
-from depthnet.deploy.errors import ModelInputError
+from depthnet.errors import ModelInputError
 
 IMAGE_INPUT, FRAME_INPUT, DEPTH_OUTPUT = "image", "frame", "depth"
 

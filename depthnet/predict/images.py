@@ -10,7 +10,7 @@ Per input image ``a/b/name.jpg`` (the input folder's structure mirrored under ``
 * ``color``: ``name.color.png``, the depth coloured over 0..max-depth metres with a colour bar
   and its range (OpenCV);
 * ``ply``: ``name.ply``, the binary coloured point cloud of the valid pixels
-  (`depthnet.deploy.pointcloud`), from ``--intrinsics`` / ``--hfov`` or the default intrinsics.
+  (`depthnet.predict.pointcloud`), from ``--intrinsics`` / ``--hfov`` or the default intrinsics.
 
 A video gives ``name.depth.mp4`` (the coloured depth with its colour bar; ``name.depth.mp4v.mp4``
 where the OpenCV build has no H.264 encoder) and, with
@@ -37,9 +37,9 @@ from tqdm import tqdm
 
 from depthnet.api import IMAGE_EXTENSIONS, ImageError, load, read_image
 from depthnet.camera import depth_to_mm_uint16
-from depthnet.deploy.errors import ModelInputError, ProviderUnavailableError
-from depthnet.deploy.pointcloud import backproject, camera_matrix, write_ply
-from depthnet.deploy.stream.sources import as_bgr
+from depthnet.errors import ModelInputError, ProviderUnavailableError
+from depthnet.predict.pointcloud import backproject, camera_matrix, write_ply
+from depthnet.station.sources import as_bgr
 from depthnet.viz import COLORMAPS, colorize_depth, open_video_writer
 
 __all__ = ["FORMATS", "VIDEO_EXTENSIONS", "build_parser", "colorbar_image", "main", "nice_step"]

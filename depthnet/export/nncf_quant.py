@@ -1,6 +1,6 @@
 """int8 with NNCF, OpenVINO's post-training quantiser: plain and accuracy-aware, error vs fp32 (torch-free).
 
-    python -m depthnet.deploy.nncf_quant model.onnx [--variants int8_nncf int8_nncf_acc]
+    python -m depthnet.export.nncf_quant model.onnx [--variants int8_nncf int8_nncf_acc]
         [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 4] [--size 480 640]
         [--max-drop 0.01] [--runtime-precisions fp32 bf16] [--json report.json]
 
@@ -18,7 +18,7 @@ the fp32 model's metadata and its own ``precision``; it runs on ``--backend open
 Frames: calibration on unaugmented frames of the train split, the accuracy control on the
 val split and the reported error on the test split (held out from both), all procedural
 rooms of `depthnet.synthetic` unless the caller passes other frames. The error is measured
-against the fp32 model run by ONNX Runtime (`depthnet.deploy.precision.depth_error`: abs rel
+against the fp32 model run by ONNX Runtime (`depthnet.export.variants.depth_error`: abs rel
 and the share of pixels within 1.25); a variant above ``RECOMMENDED_MAX_ABS_REL`` is marked
 not recommended. Only errors measured on trained weights say anything about accuracy.
 """
@@ -35,10 +35,10 @@ from typing import Any
 
 import numpy as np
 
-from depthnet.deploy.contract import DeployMetadata
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
-from depthnet.deploy.openvino_runtime import OpenVinoDepthModel, read_ov_metadata, write_ov_metadata
-from depthnet.deploy.precision import depth_error, merge_errors, sample_frames
+from depthnet.export.variants import depth_error, merge_errors, sample_frames
+from depthnet.runtime.contract import DeployMetadata
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.runtime.openvino_runtime import OpenVinoDepthModel, read_ov_metadata, write_ov_metadata
 
 NNCF_PRECISIONS = {
     "int8_nncf": "NNCF post-training int8 (OpenVINO)",
@@ -202,7 +202,7 @@ def format_nncf_table(results: Mapping[str, Mapping[str, Any]]) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m depthnet.deploy.nncf_quant", description=__doc__.split("\n")[0]
+        prog="python -m depthnet.export.nncf_quant", description=__doc__.split("\n")[0]
     )
     p.add_argument("model", help="fp32 ONNX model written by export/onnx_export.py")
     p.add_argument(

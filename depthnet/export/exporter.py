@@ -1,8 +1,8 @@
 """ONNX export of depthnet networks: export, checks, parity with PyTorch, the CLI's job (torch).
 
 `export/onnx_export.py` (config ``configs/export.yaml``) is a thin CLI over `run_export`. The
-models it writes follow the contract of `depthnet.deploy.contract`; the ground station and
-``bench/deploy.py`` read them back through `depthnet.deploy.OnnxDepthModel`.
+models it writes follow the contract of `depthnet.runtime.contract`; the ground station and
+``bench/deploy.py`` read them back through `depthnet.runtime.OnnxDepthModel`.
 """
 
 from __future__ import annotations
@@ -27,7 +27,26 @@ import depthnet.data
 from depthnet.calibration import LinearCorrection
 from depthnet.camera import SIZE_MULTIPLE
 from depthnet.checkpoint import check_finite_weights, load_model
-from depthnet.deploy.contract import (
+from depthnet.errors import (
+    ExportError,
+    ModelInputError,
+    ParityError,
+    ProviderUnavailableError,
+)
+from depthnet.export.graph import DeployGraph
+from depthnet.export.variants import (
+    check_precisions,
+    format_precision_table,
+    make_reduced_precision,
+    precision_variant_path,
+    sample_frames,
+)
+from depthnet.files import check_output_path
+from depthnet.follow.correction import inverted_correction_warning
+from depthnet.inference import frame_to_tensor, normalize, predict_depth
+from depthnet.logs import FILE_ONLY, logging_to
+from depthnet.models.pretrained import run_pretrained_export
+from depthnet.runtime.contract import (
     DEPTH_OUTPUT,
     FRAME_INPUT,
     IMAGE_INPUT,
@@ -35,27 +54,8 @@ from depthnet.deploy.contract import (
     file_sha256,
     write_metadata,
 )
-from depthnet.deploy.correction import inverted_correction_warning
-from depthnet.deploy.errors import (
-    ExportError,
-    ModelInputError,
-    ParityError,
-    ProviderUnavailableError,
-)
-from depthnet.deploy.graph import DeployGraph
-from depthnet.deploy.onnx_runtime import make_session
-from depthnet.deploy.openvino_runtime import openvino_available, report_openvino_parity
-from depthnet.deploy.outputs import check_output_path
-from depthnet.deploy.precision import (
-    check_precisions,
-    format_precision_table,
-    make_reduced_precision,
-    precision_variant_path,
-    sample_frames,
-)
-from depthnet.inference import frame_to_tensor, normalize, predict_depth
-from depthnet.logs import FILE_ONLY, logging_to
-from depthnet.models.pretrained import run_pretrained_export
+from depthnet.runtime.onnx_runtime import make_session
+from depthnet.runtime.openvino_runtime import openvino_available, report_openvino_parity
 
 log = logging.getLogger(__name__)
 

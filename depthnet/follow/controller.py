@@ -92,7 +92,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from depthnet.camera import PAPER_FOCAL, PAPER_WIDTH
-from depthnet.deploy.stream.boxes import Detection
+from depthnet.station.boxes import Detection
 
 SEARCH, TRACK = "SEARCH", "TRACK"
 OFFSET_MODES = ("standoff", "paper", "bearing")

@@ -1,8 +1,8 @@
 """ONNX Runtime side of the deployment: sessions and `OnnxDepthModel` (torch-free).
 
 `OnnxDepthModel` takes everything it needs from the metadata written at export
-(`depthnet.deploy.contract`); the host-side pre-processing is numpy/cv2
-(`depthnet.deploy.frames`), so the ground station runs an exported model without PyTorch.
+(`depthnet.runtime.contract`); the host-side pre-processing is numpy/cv2
+(`depthnet.runtime.frames`), so the ground station runs an exported model without PyTorch.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from depthnet.camera import NYU_HEIGHT, NYU_WIDTH, SIZE_MULTIPLE
-from depthnet.deploy.contract import DeployMetadata
-from depthnet.deploy.errors import ModelInputError, ProviderUnavailableError
-from depthnet.deploy.frames import (
+from depthnet.errors import ModelInputError, ProviderUnavailableError
+from depthnet.runtime.contract import DeployMetadata
+from depthnet.runtime.frames import (
     ExportedModelSizing,
     bgr_affine,
     check_frame,
@@ -171,7 +171,7 @@ def network_part(proto, static_size: tuple[int, int] | None = None):
     normalising ``Add``; besides it, the graph may read only the frame's shape (the in-graph
     resize and ``torch.export``'s symbolic sizes), which is rewritten to read the same numbers
     off the new input. The returned ModelProto takes that ``Add``'s tensor as a float32
-    ``(1, 3, H, W)`` RGB input (what `depthnet.deploy.frames.normalized_nchw` computes), so a
+    ``(1, 3, H, W)`` RGB input (what `depthnet.runtime.frames.normalized_nchw` computes), so a
     frame that has to be resized on the host is resized after normalisation, in float, like
     every other backend, instead of being re-quantised to 8 bits. None when the graph is not of
     that form.

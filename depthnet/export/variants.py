@@ -19,9 +19,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from depthnet.deploy.contract import DeployMetadata, props_of, read_metadata, write_metadata
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
 from depthnet.precision import get_precision, names
+from depthnet.runtime.contract import DeployMetadata, props_of, read_metadata, write_metadata
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.synthetic import frame_seed, render_scene
 
 

@@ -1,7 +1,7 @@
 """OpenVINO side of the deployment: `OpenVinoDepthModel` and the export-time parity check (torch-free).
 
 OpenVINO (the ``[openvino]`` extra) runs the ONNX file written by the exporter as it is, or an
-OpenVINO IR (``.xml`` + ``.bin``, e.g. the NNCF int8 variants of `depthnet.deploy.nncf_quant`).
+OpenVINO IR (``.xml`` + ``.bin``, e.g. the NNCF int8 variants of `depthnet.export.nncf_quant`).
 The depthnet metadata travels in both: OpenVINO's ONNX reader keeps ``metadata_props`` in the
 model's ``rt_info["framework"]`` and the IR writer saves that section, so one reader serves both.
 
@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from depthnet.camera import NYU_HEIGHT, NYU_WIDTH
-from depthnet.deploy.contract import DeployMetadata
-from depthnet.deploy.errors import ModelInputError, ParityError, ProviderUnavailableError
-from depthnet.deploy.frames import (
+from depthnet.errors import ModelInputError, ParityError, ProviderUnavailableError
+from depthnet.runtime.contract import DeployMetadata
+from depthnet.runtime.frames import (
     ExportedModelSizing,
     bgr_affine,
     check_frame,
@@ -33,7 +33,7 @@ from depthnet.deploy.frames import (
     normalized_nchw,
     resize_bilinear,
 )
-from depthnet.deploy.onnx_runtime import make_session
+from depthnet.runtime.onnx_runtime import make_session
 
 #: depthnet precision name -> OpenVINO ``INFERENCE_PRECISION_HINT``
 OV_PRECISIONS = {"fp32": "f32", "bf16": "bf16"}

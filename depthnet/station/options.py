@@ -2,7 +2,7 @@
 streamed boxes, the detector in the loop, the tracking controller and its UDP commands.
 
 `add_live_arguments` adds the options to the ground station's parser; `open_boxes`,
-`build_tracking` and `close_live` turn them into the objects `depthnet.deploy.stream.runner.run`
+`build_tracking` and `close_live` turn them into the objects `depthnet.station.runner.run`
 takes. Behaviour and schemas: docs/tracking.md.
 """
 
@@ -12,13 +12,13 @@ import argparse
 import sys
 from typing import Any
 
-from depthnet.deploy.control import ControllerConfig, TrackingController
-from depthnet.deploy.detect import COCO_NAMES, YoloDetector
-from depthnet.deploy.onnx_runtime import PROVIDERS
-from depthnet.deploy.stream.box_stream import BoxStream, is_stream
-from depthnet.deploy.stream.boxes import BoxIndex
-from depthnet.deploy.stream.tracking import Tracking
-from depthnet.deploy.stream.transport import UdpCommandSender
+from depthnet.follow.controller import ControllerConfig, TrackingController
+from depthnet.runtime.detector import COCO_NAMES, YoloDetector
+from depthnet.runtime.onnx_runtime import PROVIDERS
+from depthnet.station.box_stream import BoxStream, is_stream
+from depthnet.station.boxes import BoxIndex
+from depthnet.station.live import Tracking
+from depthnet.station.transport import UdpCommandSender
 
 __all__ = ["add_live_arguments", "build_tracking", "close_live", "open_boxes", "parse_classes"]
 

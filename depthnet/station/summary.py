@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from depthnet.deploy.stream.boxes import DEFAULT_FPS
+from depthnet.station.boxes import DEFAULT_FPS
 
 
 @dataclass
@@ -54,8 +54,8 @@ class Summary:
     correction: str = "none"
     model: str = ""
     providers: list[str] = field(default_factory=list)
-    live: dict[str, Any] = field(default_factory=dict)  # live loop counters (depthnet.deploy.stream.tracking)
-    pipeline: bool = False  # the stages ran overlapped (depthnet.deploy.stream.pipeline)
+    live: dict[str, Any] = field(default_factory=dict)  # live loop counters (depthnet.station.live)
+    pipeline: bool = False  # the stages ran overlapped (depthnet.station.pipeline)
     stage_ms: dict[str, dict[str, float]] = field(default_factory=dict)  # stage -> mean, p50 (ms), frames
     inference_hz: float | None = None  # 1000 / mean inference time
     rate_vs_inference: float | None = None  # publication rate / inference_hz

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from depthnet.camera import fit_size
-from depthnet.deploy.errors import ModelInputError
+from depthnet.errors import ModelInputError
 
 
 def check_frame(frame_bgr) -> None:

@@ -19,8 +19,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from depthnet.deploy.errors import OutputPathError
 from depthnet.distance import clip_box
+from depthnet.errors import OutputPathError
 from depthnet.viz import colorize_depth, draw_boxes, label_scale, open_video_writer
 
 

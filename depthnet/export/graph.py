@@ -2,7 +2,7 @@
 
 The network's convolutions keep their own export form (`depthnet.models.decoders.ConvGate`
 writes its gate as two convolutions under ``torch.onnx.is_in_onnx_export()``); this wrapper
-adds what the deployment contract (`depthnet.deploy.contract`) puts in the graph. The linear
+adds what the deployment contract (`depthnet.runtime.contract`) puts in the graph. The linear
 correction is not in it: the runner applies it to the read-out distances (metadata only).
 """
 

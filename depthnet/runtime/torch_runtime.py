@@ -10,11 +10,11 @@ import torch
 from torch import nn
 
 from depthnet.checkpoint import check_finite_weights, load_model
-from depthnet.deploy.contract import DeployMetadata
-from depthnet.deploy.errors import ModelInputError, ProviderUnavailableError
-from depthnet.deploy.frames import check_frame
+from depthnet.errors import ModelInputError, ProviderUnavailableError
 from depthnet.inference import frame_to_tensor, network_input, predict_depth, prepare_inference_model
 from depthnet.precision import get_precision, names
+from depthnet.runtime.contract import DeployMetadata
+from depthnet.runtime.frames import check_frame
 
 
 class TorchDepthModel:

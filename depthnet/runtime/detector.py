@@ -37,7 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from depthnet.deploy.stream.boxes import Detection
+from depthnet.station.boxes import Detection
 
 DEFAULT_SIDE = 640  # a dynamic input side (ultralytics' default image size)
 PAD_VALUE = 114
@@ -146,7 +146,7 @@ class _OpenVinoSession:
     """The detector's ONNX file compiled by OpenVINO, called like an ORT session."""
 
     def __init__(self, path: Path, precision: str, threads: int | None) -> None:
-        from depthnet.deploy.openvino_runtime import _openvino, compile_config  # the [openvino] extra
+        from depthnet.runtime.openvino_runtime import _openvino, compile_config  # the [openvino] extra
 
         ov = _openvino()
         core = ov.Core()

@@ -1,8 +1,8 @@
 """One loader for what the ground station and the benchmarks run: an exported model or a checkpoint.
 
 Three backends behind one interface (``predict(frame_bgr)``, ``meta``, ``path``, ``providers``):
-ONNX Runtime (`OnnxDepthModel`), OpenVINO (`depthnet.deploy.openvino_runtime.OpenVinoDepthModel`,
-the ``[openvino]`` extra) and PyTorch (`depthnet.deploy.torch_runtime.TorchDepthModel`).
+ONNX Runtime (`OnnxDepthModel`), OpenVINO (`depthnet.runtime.openvino_runtime.OpenVinoDepthModel`,
+the ``[openvino]`` extra) and PyTorch (`depthnet.runtime.torch_runtime.TorchDepthModel`).
 Torch-free for exported models: torch is imported only when a checkpoint is loaded, openvino
 only when the OpenVINO backend is asked for.
 """
@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from depthnet.deploy.onnx_runtime import OnnxDepthModel
-from depthnet.deploy.openvino_runtime import DEFAULT_STATIC_SIZE, OpenVinoDepthModel
 from depthnet.precision import get_precision
+from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.runtime.openvino_runtime import DEFAULT_STATIC_SIZE, OpenVinoDepthModel
 
 BACKENDS = ("onnxruntime", "openvino", "torch")
 
@@ -76,6 +76,6 @@ def load_deploy_model(
         raise ValueError(
             f"{path}: provider {provider!r} is for ONNX models; a PyTorch checkpoint runs on cpu or cuda"
         )
-    from depthnet.deploy.torch_runtime import TorchDepthModel  # imports torch: checkpoints only
+    from depthnet.runtime.torch_runtime import TorchDepthModel  # imports torch: checkpoints only
 
     return TorchDepthModel(path, precision or "fp32", device=provider, threads=threads)

@@ -1,8 +1,8 @@
 """Detections streamed while the runner runs: boxes lines on standard input or a UDP port.
 
 ``--boxes -`` and ``--boxes udp://HOST:PORT`` read the boxes-file lines
-(`depthnet.deploy.stream.boxes`) as they arrive, in a reader thread
-(`depthnet.deploy.stream.transport.LineReader`)::
+(`depthnet.station.boxes`) as they arrive, in a reader thread
+(`depthnet.station.transport.LineReader`)::
 
     {"frame": 12, "boxes": [{"x1": 100, "y1": 40, "x2": 180, "y2": 300, "label": "person", "score": 0.91}]}
     {"timestamp": 0.433, "boxes": [...]}
@@ -22,8 +22,8 @@ from __future__ import annotations
 
 from typing import IO, Any
 
-from depthnet.deploy.stream.boxes import DEFAULT_FPS, BoxesFileError, Detection, parse_line
-from depthnet.deploy.stream.transport import LineReader
+from depthnet.station.boxes import DEFAULT_FPS, BoxesFileError, Detection, parse_line
+from depthnet.station.transport import LineReader
 
 __all__ = ["BoxStream", "is_stream", "parse_boxes_line"]
 

@@ -25,7 +25,7 @@ from typing import Any
 
 #: nominal frame rate of the drone camera (the network's paper: Indoor Pedestrian-Following System
 #: by a Drone with Edge Computing and Neural Networks: Part 2, §1; Pan et al., MoNA Bench, Drones 2024).
-#: Defined here, where the boxes' timestamp tolerance needs it; `depthnet.deploy.stream.sources` re-exports it.
+#: Defined here, where the boxes' timestamp tolerance needs it; `depthnet.station.sources` re-exports it.
 DEFAULT_FPS = 30.0
 
 CORNERS = ("x1", "y1", "x2", "y2")

@@ -12,7 +12,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from depthnet.deploy.errors import OutputPathError
+from depthnet.errors import OutputPathError
 
 
 def _nearest_existing(path: Path) -> Path:

@@ -2,8 +2,8 @@
 
 The drone streams 640x480 frames at ~30 Hz to a ground-station PC (the network's paper:
 Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural Networks: Part 2,
-§1). Per frame the runner computes the depth with ONNX Runtime (`depthnet.deploy.OnnxDepthModel`)
-or with PyTorch from a checkpoint (`depthnet.deploy.torch_runtime.TorchDepthModel`, e.g. in
+§1). Per frame the runner computes the depth with ONNX Runtime (`depthnet.runtime.OnnxDepthModel`)
+or with PyTorch from a checkpoint (`depthnet.runtime.torch_runtime.TorchDepthModel`, e.g. in
 bf16), and for each detected box the distance read out with ``--readout`` (default the
 paper's 17-point pattern, §2.3-2.4; d_min / d_avg / d_median of Machkour et al., Monocular
 Based Navigation System for Autonomous Ground Robots Using Multiple Deep Learning Models,
@@ -12,7 +12,7 @@ distance, D_c = c_o + c_s * D (§2.3), the horizontal distance D_xy = D_c cos(pi
 bearing atan2(W/2 - x_obj, f); optionally the metric scale from the camera height (Pan et al.,
 MoNA Bench, Drones 2024). It writes one JSON line per frame, an optional colourised depth
 video, and ends with a `Summary` including the publication rate and the data-utilisation
-rate (MoNA Bench §4.3.3). Boxes file: `depthnet.deploy.stream.boxes`.
+rate (MoNA Bench §4.3.3). Boxes file: `depthnet.station.boxes`.
 
 Output (JSON lines, one per frame that produced a depth map; skipped frames have no line)::
 
@@ -27,7 +27,7 @@ with c_s < 0 inverts the raw output: never a negative distance). ``raw_distance`
 correction) is the read-out before the correction. ``gt_distance`` (synthetic source only) is
 the same read-out on the rendered ground-truth depth.
 latency_ms runs from the frame's capture to its publication; the live loop's fields
-(``queue_ms``, ``file``, ``detect_ms``, ``control``) come from `depthnet.deploy.stream.tracking`
+(``queue_ms``, ``file``, ``detect_ms``, ``control``) come from `depthnet.station.live`
 (docs/tracking.md).
 Full description: docs/deployment.md.
 """
@@ -46,20 +46,6 @@ from typing import IO, Any
 import numpy as np
 
 from depthnet.camera import PAPER_FOCAL, PAPER_WIDTH, pinhole, scaled_focal
-from depthnet.deploy.correction import (
-    NOTE_NO_DEPTH,
-    NOTE_OUTSIDE,
-    corrected_distance,
-    inverted_correction_warning,
-    resolve_correction,
-)
-from depthnet.deploy.errors import ModelInputError, OutputWriteError
-from depthnet.deploy.stream import tracking as live
-from depthnet.deploy.stream.boxes import BoxIndex, Detection
-from depthnet.deploy.stream.pipeline import Overlap, run_stages
-from depthnet.deploy.stream.sources import Frame, FrameSource, NewestFrameSource
-from depthnet.deploy.stream.summary import Summary
-from depthnet.deploy.stream.video import VideoSink
 from depthnet.distance import (
     BOX_METHODS,
     bearing_deg,
@@ -68,7 +54,21 @@ from depthnet.distance import (
     clip_box,
     horizontal_distance,
 )
+from depthnet.errors import ModelInputError, OutputWriteError
+from depthnet.follow.correction import (
+    NOTE_NO_DEPTH,
+    NOTE_OUTSIDE,
+    corrected_distance,
+    inverted_correction_warning,
+    resolve_correction,
+)
 from depthnet.scale import recover_scale, scale_consistency
+from depthnet.station import live
+from depthnet.station.boxes import BoxIndex, Detection
+from depthnet.station.pipeline import Overlap, run_stages
+from depthnet.station.sources import Frame, FrameSource, NewestFrameSource
+from depthnet.station.summary import Summary
+from depthnet.station.video import VideoSink
 
 FATAL_AFTER_FAILURES = 3  # inference errors on the first frames, with no success: a configuration error
 
@@ -86,7 +86,7 @@ class RunnerOptions:
     depth_range: float | None = None  # colour range of the video, metres (None: model max depth)
     max_frames: int | None = None
     log_every: int = 10
-    # overlap reading, inference and output in threads (`depthnet.deploy.stream.pipeline`);
+    # overlap reading, inference and output in threads (`depthnet.station.pipeline`);
     # None: on for newest-frame sources (a camera, a live stream, --realtime), off for in-order ones
     pipeline: bool | None = None
 
@@ -471,10 +471,10 @@ def run(
     processed is a configuration error and raises), read out and correct each box, the
     optional ground-plane scale, then write one JSON line to `out` (a failed write raises
     OutputWriteError naming the file), the video frame and the counters.
-    `tracking` (`depthnet.deploy.stream.tracking.Tracking`): the detector, controller and
+    `tracking` (`depthnet.station.live.Tracking`): the detector, controller and
     commands of the live loop, run on each frame around the read-outs.
     With ``options.pipeline`` (default: on for newest-frame sources, `pipelined`) the stages
-    run overlapped in threads (`depthnet.deploy.stream.pipeline`), the detector beside the
+    run overlapped in threads (`depthnet.station.pipeline`), the detector beside the
     depth model; the lines are the same, in the same order. The summary gives each stage's
     time per frame either way (``stage_ms``).
     """
