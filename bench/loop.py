@@ -45,14 +45,14 @@ import torch
 from torch import nn
 
 from depthnet.export.exporter import export_onnx
-from depthnet.follow.controller import TrackingController, bearing_rad
+from depthnet.follow.controller import TrackingController
+from depthnet.follow.measure import measure_boxes
+from depthnet.follow.types import Detection
 from depthnet.models import build_model, count_flops
 from depthnet.runtime.detector import YoloDetector
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.runtime.torch_runtime import TorchDepthModel
 from depthnet.sim import SimConfig, Simulation
-from depthnet.sim.loop import readout_distance
-from depthnet.station.boxes import Detection
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, also when loaded by path
 from deploy_paths import cpu_name  # noqa: E402
@@ -155,14 +155,13 @@ def time_round_robin(calls: dict, runs: int, warmup: int) -> dict[str, list[floa
 def bench_model(name: str, detector, args, workdir: Path, frame, box, cfg, pose) -> dict:
     model = depth_model(name, args, workdir, frame.shape[:2])
     controller = TrackingController(cfg.controller)
-    width, fx = frame.shape[1], cfg.focal_px * frame.shape[1] / 640.0
+    fx = cfg.focal_px * frame.shape[1] / 640.0
     pitch = cfg.drone.pitch_down_deg
     state = {"depth": model.predict(frame), "t": 0.0}
     det = Detection(tuple(box), "person", 0.9)
 
     def readout():
-        d = readout_distance(state["depth"], det.box, cfg.readout, pitch)
-        return [(det, d, bearing_rad(det.box, width, fx))]
+        return measure_boxes(state["depth"], [det], focal=fx, readout=cfg.readout, pitch_down_deg=pitch)
 
     def control():
         state["t"] += cfg.control_period_s

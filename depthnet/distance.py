@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 
 from depthnet.arrays import as_hw
-from depthnet.camera import PAPER_FOCAL, PAPER_WIDTH
 from depthnet.scale import coefficient_of_variation
 
 # 17-point pattern: the centre plus two rings of 8 (the 4 axis directions and the 4 diagonals)
@@ -190,19 +189,6 @@ def horizontal_distance(
     if d is None:
         return None
     return float(d) * math.cos(math.radians(pitch_down_deg + mount_offset_deg))
-
-
-def bearing_deg(x_obj: float | None, width: float = PAPER_WIDTH, focal: float = PAPER_FOCAL) -> float | None:
-    """psi = degrees(atan2(W/2 - x_obj, f)) (the network's paper, §2.4): positive when the object
-    is left of the image centre. Defaults are the paper's camera (`depthnet.camera.PAPER_WIDTH`,
-    `PAPER_FOCAL`: W = 640, f = 700.819 px); None-safe."""
-    if x_obj is None:
-        return None
-    return math.degrees(math.atan2(width / 2.0 - float(x_obj), focal))
-
-
-def box_center_x(box) -> float:
-    return (float(box[0]) + float(box[2])) / 2.0
 
 
 def _get(record, key, default=None):

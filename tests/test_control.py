@@ -17,11 +17,9 @@ from depthnet.follow.controller import (
     Command,
     ControllerConfig,
     TrackingController,
-    bearing_rad,
-    iou,
-    wrap_angle,
 )
-from depthnet.station.boxes import Detection
+from depthnet.follow.measure import bearing_rad
+from depthnet.follow.types import Detection, iou, wrap_angle
 
 DT = 1.0 / 30.0
 HALF_FOV = math.atan2(PAPER_WIDTH / 2.0, PAPER_FOCAL)  # 24.5 deg

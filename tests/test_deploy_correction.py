@@ -21,10 +21,10 @@ from depthnet.calibration import LinearCorrection
 from depthnet.distance import BOX_METHODS, box_distance, horizontal_distance
 from depthnet.errors import ModelInputError
 from depthnet.export.exporter import export_onnx
+from depthnet.follow.types import Detection
 from depthnet.models import build_model
 from depthnet.runtime.contract import read_metadata
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
-from depthnet.station.boxes import Detection
 from depthnet.station.runner import RunnerOptions, run
 from depthnet.station.sources import Frame, FrameSource
 

@@ -10,13 +10,13 @@ from depthnet.distance import (
     BOX_METHODS,
     READOUTS,
     Readout,
-    bearing_deg,
     box_distance,
     horizontal_distance,
     mask_distance,
     seventeen_point_pattern,
     static_target_table,
 )
+from depthnet.follow.measure import bearing_rad
 
 H, W = 48, 64
 
@@ -104,12 +104,14 @@ def test_unknown_method():
 
 
 def test_bearing_paper_camera():
+    def bearing_deg(x, *camera):
+        return math.degrees(bearing_rad((x, 0.0, x, 1.0), *camera))
+
     assert bearing_deg(320, 640, 700.819) == pytest.approx(0.0)
     assert bearing_deg(320) == pytest.approx(0.0)  # paper camera by default
     assert bearing_deg(320 - 700.819, 640, 700.819) == pytest.approx(45.0)  # left of centre: +
     assert bearing_deg(0, 640, 700.819) == pytest.approx(math.degrees(math.atan(320 / 700.819)))
     assert bearing_deg(640) == pytest.approx(-24.54, abs=0.01)
-    assert bearing_deg(None) is None
 
 
 def test_horizontal_distance():

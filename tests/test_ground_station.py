@@ -20,9 +20,10 @@ from depthnet.calibration import LinearCorrection
 from depthnet.distance import box_distance
 from depthnet.errors import ModelInputError
 from depthnet.export.exporter import export_onnx
+from depthnet.follow.types import Detection
 from depthnet.models import build_model
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
-from depthnet.station.boxes import BoxesFileError, BoxIndex, Detection
+from depthnet.station.boxes import BoxesFileError, BoxIndex
 from depthnet.station.runner import RunnerOptions, resolve_correction, run
 from depthnet.station.sources import CaptureSource, FolderSource, Frame, FrameSource, SyntheticSource
 from depthnet.synthetic import render_scene

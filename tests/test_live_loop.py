@@ -127,8 +127,8 @@ def test_controller_fields_and_udp_commands(models, folder, tmp_path):
             continue
         box = line["boxes"][c["target"]]
         assert c["target"] == 0 and c["box"] == box["box"] and c["label"] == "person"  # the highest score
-        assert c["psi_r"] == pytest.approx(math.radians(box["bearing"]), abs=1e-12)
-        assert c["d_xy"] == box["horizontal_distance"]
+        assert c["psi_r"] == pytest.approx(math.radians(box["bearing"]), abs=1e-5)  # JSON rounds
+        assert c["d_xy"] == pytest.approx(box["horizontal_distance"], abs=1e-4)
         assert c["psi_c"] == pytest.approx(c["psi_r"])  # K_psi = 1, body frame: psi_d = 0
         step = c["d_xy"] - 2.0  # p_c = p_t - D_desired * line of sight, p_d = 0
         assert (c["x_c"], c["y_c"]) == pytest.approx(

@@ -19,9 +19,9 @@ import torch
 from depthnet.errors import ModelInputError, OutputWriteError
 from depthnet.export.exporter import export_onnx
 from depthnet.follow.controller import ControllerConfig, TrackingController
+from depthnet.follow.types import Detection
 from depthnet.models import build_model
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
-from depthnet.station.boxes import Detection
 from depthnet.station.cli import main
 from depthnet.station.live import Tracking
 from depthnet.station.pipeline import Handoff, HandoffClosed, Overlap

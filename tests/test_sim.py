@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from depthnet.follow.types import Detection
 from depthnet.sim import (
     SUMMARY_KEYS,
     DisturbanceConfig,
@@ -26,7 +27,6 @@ from depthnet.sim import (
 )
 from depthnet.sim.drone import Disturbance
 from depthnet.sim.loop import floor_range
-from depthnet.station.boxes import Detection
 
 hydra = pytest.importorskip("hydra")
 from hydra import compose, initialize_config_dir  # noqa: E402

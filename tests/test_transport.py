@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from depthnet.station.boxes import Detection
+from depthnet.follow.types import Detection
 from depthnet.station.transport import LineReader, UdpCommandSender, parse_url
 
 TIMEOUT = 5.0

@@ -91,43 +91,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from depthnet.camera import PAPER_FOCAL, PAPER_WIDTH
-from depthnet.station.boxes import Detection
+from depthnet.follow.types import Measurement, iou, wrap_angle
 
 SEARCH, TRACK = "SEARCH", "TRACK"
 OFFSET_MODES = ("standoff", "paper", "bearing")
 FRAMES = ("map", "body")
 COMMAND_SCHEMA = "depthnet.command/1"
-
-#: one measurement of a step: (detection, horizontal distance D_XY in m or None, bearing psi_r in rad)
-Measurement = tuple[Detection, "float | None", float]
-
-
-def wrap_angle(a: float) -> float:
-    """An angle in radians wrapped to (-pi, pi]."""
-    w = math.remainder(float(a), 2.0 * math.pi)
-    return math.pi if w == -math.pi else w
-
-
-def bearing_rad(box: Sequence[float], width: float = PAPER_WIDTH, focal: float = PAPER_FOCAL) -> float:
-    """psi_r = atan2(W/2 - x_obj, l_f) of a box (x1, y1, x2, y2), x_obj its centre; positive left.
-
-    Defaults: the paper's camera, W = 640 px, l_f = 700.819 px; pass the frame width and the
-    focal scaled to it for other frames.
-    """
-    x_obj = (float(box[0]) + float(box[2])) / 2.0
-    return math.atan2(width / 2.0 - x_obj, float(focal))
-
-
-def iou(a: Sequence[float], b: Sequence[float]) -> float:
-    """Intersection over union of two (x1, y1, x2, y2) boxes; 0 for empty ones."""
-    iw = min(a[2], b[2]) - max(a[0], b[0])
-    ih = min(a[3], b[3]) - max(a[1], b[1])
-    if iw <= 0 or ih <= 0:
-        return 0.0
-    inter = iw * ih
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
 
 
 @dataclass

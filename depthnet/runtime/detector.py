@@ -37,7 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from depthnet.station.boxes import Detection
+from depthnet.follow.types import Detection
 
 DEFAULT_SIDE = 640  # a dynamic input side (ultralytics' default image size)
 PAD_VALUE = 114

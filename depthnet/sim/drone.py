@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from depthnet.follow.controller import wrap_angle
+from depthnet.follow.types import wrap_angle
 
 DISTURBANCES = ("none", "push", "gusts")
 

@@ -13,7 +13,8 @@ One control step at simulated time t (`Simulation.step`):
    the ground station does);
 4. read-out per box: the distance by ``readout`` (`depthnet.distance.box_distance`, default the
    paper's 17-point pattern), D_XY = D cos(pitch + mount offset) and the bearing
-   psi_r = atan2(W/2 - x_obj, f_x) (`depthnet.follow.controller.bearing_rad`);
+   psi_r = atan2(W/2 - x_obj, f_x), all by `depthnet.follow.measure.measure_boxes`, the ground
+   station's own measurement;
 5. the tracking controller (`depthnet.follow.controller.TrackingController`) -> psi_c, p_c;
 6. the drone follows the command for one control period (`depthnet.sim.drone.Drone`).
 
@@ -46,12 +47,13 @@ from typing import Any
 import numpy as np
 
 from depthnet.camera import PAPER_FOCAL
-from depthnet.distance import BOX_METHODS, box_distance, horizontal_distance
-from depthnet.follow.controller import ControllerConfig, TrackingController, bearing_rad
-from depthnet.follow.correction import corrected_distance, resolve_correction
+from depthnet.distance import BOX_METHODS, box_distance
+from depthnet.follow.controller import ControllerConfig, TrackingController
+from depthnet.follow.correction import resolve_correction
+from depthnet.follow.measure import measure_boxes
+from depthnet.follow.types import Detection
 from depthnet.sim.drone import Disturbance, DisturbanceConfig, Drone, DroneConfig
 from depthnet.sim.world import PedestrianConfig, RoomConfig, World
-from depthnet.station.boxes import Detection
 from depthnet.synthetic import CameraPose, render_view
 
 TIMINGS = ("fixed", "measured")
@@ -170,15 +172,6 @@ class ModelDepth:
         return self.model.predict(frame_bgr)
 
 
-def readout_distance(
-    depth, box, readout: str, pitch_down_deg: float, mount_offset_deg: float = 0.0, correction=None
-):
-    """D_XY of one box: the read-out, corrected by D_c = c_o + c_s * D when a `correction` is given
-    (None when the box holds no valid depth or D_c <= 0)."""
-    d, _ = corrected_distance(box_distance(depth, box, readout), correction)
-    return horizontal_distance(d, pitch_down_deg, mount_offset_deg)
-
-
 def floor_range(depth: np.ndarray, meta: dict[str, Any]) -> np.ndarray:
     """Per pixel the floor-plane distance from the camera to the surface point it sees (m), from
     a z-depth map and the renderer's intrinsics and camera rotation."""
@@ -248,24 +241,18 @@ class Simulation:
         body = np.where(meta["instance"] == -2, floor_range(depth, meta), np.nan)
         return box_distance(body, box, self.cfg.readout)
 
-    def measure(self, depth: np.ndarray, dets: Sequence[Detection], width: int, fx: float) -> list:
-        """[(Detection, D_XY or None, psi_r)] for the controller."""
+    def measure(self, depth: np.ndarray, dets: Sequence[Detection], fx: float) -> list:
+        """The controller's measurements: the ground station's (`depthnet.follow.measure`)."""
         cfg = self.cfg
-        return [
-            (
-                d,
-                readout_distance(
-                    depth,
-                    d.box,
-                    cfg.readout,
-                    cfg.drone.pitch_down_deg,
-                    cfg.mount_offset_deg,
-                    getattr(self.depth, "correction", None),
-                ),
-                bearing_rad(d.box, width, fx),
-            )
-            for d in dets
-        ]
+        return measure_boxes(
+            depth,
+            dets,
+            focal=fx,
+            readout=cfg.readout,
+            pitch_down_deg=cfg.drone.pitch_down_deg,
+            mount_offset_deg=cfg.mount_offset_deg,
+            correction=getattr(self.depth, "correction", None),
+        )
 
     def step(self) -> dict[str, Any]:
         """One control step (module docstring); returns its trace record."""
@@ -286,7 +273,7 @@ class Simulation:
         t1 = time.perf_counter()
         depth = self.depth(frame, true_depth)
         t2 = time.perf_counter()
-        measurements = self.measure(depth, seen, frame.shape[1], float(meta["fx"]))
+        measurements = [m for m in self.measure(depth, seen, float(meta["fx"])) if m.bearing is not None]
         cmd = self.controller.step(t, (x, y, yaw), measurements)
         t3 = time.perf_counter()
 
@@ -357,5 +344,4 @@ __all__ = [
     "OracleDepth",
     "SimConfig",
     "Simulation",
-    "readout_distance",
 ]

@@ -22,7 +22,8 @@ from __future__ import annotations
 
 from typing import IO, Any
 
-from depthnet.station.boxes import DEFAULT_FPS, BoxesFileError, Detection, parse_line
+from depthnet.follow.types import Detection
+from depthnet.station.boxes import DEFAULT_FPS, BoxesFileError, parse_line
 from depthnet.station.transport import LineReader
 
 __all__ = ["BoxStream", "is_stream", "parse_boxes_line"]

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from depthnet.follow.types import Detection
+
 #: nominal frame rate of the drone camera (the network's paper: Indoor Pedestrian-Following System
 #: by a Drone with Edge Computing and Neural Networks: Part 2, §1; Pan et al., MoNA Bench, Drones 2024).
 #: Defined here, where the boxes' timestamp tolerance needs it; `depthnet.station.sources` re-exports it.
@@ -39,13 +41,6 @@ FORMS = (
 
 class BoxesFileError(ValueError):
     """A line of the boxes file is not valid (the message names file and line)."""
-
-
-@dataclass
-class Detection:
-    box: tuple[float, float, float, float]
-    label: str = "object"
-    score: float | None = None
 
 
 @dataclass

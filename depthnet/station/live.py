@@ -21,17 +21,16 @@ at capture; `depthnet.follow.controller`). Schemas: docs/tracking.md.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from depthnet.follow.controller import Command, Measurement, TrackingController
-from depthnet.station.boxes import Detection
+from depthnet.follow.controller import Command, TrackingController
+from depthnet.follow.types import Detection, Measurement
 from depthnet.station.sources import Frame
 
-__all__ = ["Tracking", "detect", "finish", "latency_ms", "line_fields", "measurements"]
+__all__ = ["Tracking", "candidates", "detect", "finish", "latency_ms", "line_fields"]
 
 REPORT_FIRST = 5  # detector errors logged one by one, then only counted
 
@@ -99,25 +98,23 @@ def detect(tracking: Tracking | None, frame: Frame, say: Callable[[Frame, str], 
     tracking.detector_ms.append(1000.0 * (time.perf_counter() - t0))
 
 
-def measurements(
-    records: Sequence[dict[str, Any]], labels: frozenset[str] | None = None
+def candidates(
+    meas: Sequence[Measurement], labels: frozenset[str] | None = None
 ) -> tuple[list[Measurement], list[int]]:
-    """The controller's measurements (Detection, D_XY or None, psi_r in rad) from the frame's box
-    records, and each one's index in the records; boxes outside the frame (no bearing) and
-    labels outside ``labels`` are not candidates."""
-    meas: list[Measurement] = []
+    """The frame's measurements the controller may follow, and each one's index in the frame's
+    boxes: boxes outside the frame (no bearing) and labels outside ``labels`` are left out."""
+    out: list[Measurement] = []
     index: list[int] = []
-    for i, rec in enumerate(records):
-        if rec.get("bearing") is None or (labels is not None and rec.get("label") not in labels):
+    for i, m in enumerate(meas):
+        if m.bearing is None or (labels is not None and m.detection.label not in labels):
             continue
-        det = Detection(tuple(float(v) for v in rec["box"]), label=rec.get("label"), score=rec.get("score"))
-        meas.append((det, rec.get("horizontal_distance"), math.radians(rec["bearing"])))
+        out.append(m)
         index.append(i)
-    return meas, index
+    return out, index
 
 
-def _control(tracking: Tracking, frame: Frame, records: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    meas, index = measurements(records, tracking.track_labels)
+def _control(tracking: Tracking, frame: Frame, measurements: Sequence[Measurement]) -> dict[str, Any]:
+    meas, index = candidates(measurements, tracking.track_labels)
     cmd = tracking.controller.step(frame.timestamp, None, meas)
     if cmd.target is not None:
         cmd.target = index[cmd.target]  # from the candidates to the line's "boxes"
@@ -134,7 +131,7 @@ def _control(tracking: Tracking, frame: Frame, records: Sequence[dict[str, Any]]
 
 
 def line_fields(
-    tracking: Tracking | None, frame: Frame, records: Sequence[dict[str, Any]], t0: float
+    tracking: Tracking | None, frame: Frame, measurements: Sequence[Measurement], t0: float
 ) -> dict[str, Any]:
     """The frame's output fields besides the runner's own (``t0``: when the runner took the frame)."""
     fields: dict[str, Any] = {}
@@ -145,7 +142,7 @@ def line_fields(
     if tracking is not None and tracking.detector is not None and tracking.detector_ms:
         fields["detect_ms"] = round(tracking.detector_ms[-1], 2)
     if tracking is not None and tracking.controller is not None:
-        fields["control"] = _control(tracking, frame, records)
+        fields["control"] = _control(tracking, frame, measurements)
     return fields
 
 

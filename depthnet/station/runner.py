@@ -35,6 +35,7 @@ Full description: docs/deployment.md.
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 import time
@@ -46,25 +47,14 @@ from typing import IO, Any
 import numpy as np
 
 from depthnet.camera import PAPER_FOCAL, PAPER_WIDTH, pinhole, scaled_focal
-from depthnet.distance import (
-    BOX_METHODS,
-    bearing_deg,
-    box_center_x,
-    box_distance,
-    clip_box,
-    horizontal_distance,
-)
+from depthnet.distance import BOX_METHODS, box_distance
 from depthnet.errors import ModelInputError, OutputWriteError
-from depthnet.follow.correction import (
-    NOTE_NO_DEPTH,
-    NOTE_OUTSIDE,
-    corrected_distance,
-    inverted_correction_warning,
-    resolve_correction,
-)
+from depthnet.follow.correction import inverted_correction_warning, resolve_correction
+from depthnet.follow.measure import measure_boxes
+from depthnet.follow.types import Measurement
 from depthnet.scale import recover_scale, scale_consistency
 from depthnet.station import live
-from depthnet.station.boxes import BoxIndex, Detection
+from depthnet.station.boxes import BoxIndex
 from depthnet.station.pipeline import Overlap, run_stages
 from depthnet.station.sources import Frame, FrameSource, NewestFrameSource
 from depthnet.station.summary import Summary
@@ -144,41 +134,31 @@ def _r(v: float | None, digits: int) -> float | None:
 
 
 def box_record(
-    depth: np.ndarray,
-    det: Detection,
-    *,
-    pitch_down_deg: float,
-    mount_offset_deg: float,
-    focal: float,
-    readout: str = "17pt",
-    gt_depth: np.ndarray | None = None,
-    correction=None,
+    m: Measurement, *, readout: str = "17pt", gt_depth: np.ndarray | None = None, corrected: bool = False
 ) -> dict[str, Any]:
-    """One output box: the `readout` distance D on the clipped raw depth, corrected to
-    D_c = c_o + c_s * D with `correction` (the network's paper, eq. 3, applied to the read-out),
-    D_xy of D_c and the bearing of the clipped box centre. The distance is None, with a
-    ``distance_note``, when the box is empty or outside the frame, holds no valid depth, or D_c
-    <= 0. ``gt_distance`` (with `gt_depth`) is the same read-out on the ground truth."""
-    h, w = depth.shape[:2]
-    clipped = clip_box(det.box, (h, w))
-    raw = box_distance(depth, det.box, readout) if clipped is not None else None
-    d, note = corrected_distance(raw, correction)
-    if d is None and note is None:
-        note = NOTE_OUTSIDE if clipped is None else NOTE_NO_DEPTH
+    """One output box of the JSON lines from its `Measurement` (`depthnet.follow.measure`): the
+    read-out distance D_c, D_xy, the bearing in degrees (for the reader; radians inside), the raw
+    read-out when a correction is applied (``corrected``), and ``distance_note`` when the distance
+    is None. ``gt_distance`` (with `gt_depth`) is the same read-out on the ground truth."""
+    det = m.detection
     rec = {
         "label": det.label,
         "score": det.score,
         "box": [float(v) for v in det.box],
-        "distance": _r(d, 4),
-        "horizontal_distance": _r(horizontal_distance(d, pitch_down_deg, mount_offset_deg), 4),
-        "bearing": _r(bearing_deg(box_center_x(clipped), w, focal) if clipped is not None else None, 3),
+        "distance": _r(m.distance, 4),
+        "horizontal_distance": _r(m.d_xy, 4),
+        "bearing": _r(None if m.bearing is None else math.degrees(m.bearing), 3),
     }
-    if correction is not None:
-        rec["raw_distance"] = _r(raw, 4)
-    if note is not None:
-        rec["distance_note"] = note
+    if det.track_id is not None:
+        rec["track_id"] = det.track_id
+    if corrected:
+        rec["raw_distance"] = _r(m.raw_distance, 4)
+    if m.note is not None:
+        rec["distance_note"] = m.note
     if gt_depth is not None:
-        rec["gt_distance"] = _r(box_distance(gt_depth, det.box, readout) if clipped is not None else None, 4)
+        rec["gt_distance"] = _r(
+            box_distance(gt_depth, m.clipped, readout) if m.clipped is not None else None, 4
+        )
     return rec
 
 
@@ -263,23 +243,24 @@ def read_out(
     camera: FrameCamera,
     opts: RunnerOptions,
     correction=None,
-) -> list[dict[str, Any]]:
-    """One `box_record` per detection of the frame: the boxes file's, else the source's own."""
+) -> tuple[list[Measurement], list[dict[str, Any]]]:
+    """The `Measurement` of each detection of the frame (the boxes file's, else the source's own)
+    and its `box_record`."""
     dets = boxes.lookup(frame.index, frame.timestamp) if boxes is not None else (frame.detections or [])
     gt_depth = frame.gt_depth if frame.detections is not None else None
-    return [
-        box_record(
-            depth,
-            d,
-            pitch_down_deg=camera.pitch_down_deg,
-            mount_offset_deg=opts.mount_offset_deg,
-            focal=camera.focal,
-            readout=opts.readout,
-            gt_depth=gt_depth,
-            correction=correction,
-        )
-        for d in dets
+    meas = measure_boxes(
+        depth,
+        dets,
+        focal=camera.focal,
+        readout=opts.readout,
+        pitch_down_deg=camera.pitch_down_deg,
+        mount_offset_deg=opts.mount_offset_deg,
+        correction=correction,
+    )
+    records = [
+        box_record(m, readout=opts.readout, gt_depth=gt_depth, corrected=correction is not None) for m in meas
     ]
+    return meas, records
 
 
 def _scale(run: _Run, frame: Frame, depth: np.ndarray, camera: FrameCamera) -> float | None:
@@ -416,9 +397,9 @@ def _publish(run: _Run, frame: Frame, depth, t0: float, boxes, tracking: live.Tr
     """The output stage of one frame: read-outs, scale, controller, JSON line, video."""
     t = time.perf_counter()
     camera = frame_camera(frame, depth.shape[1], run.opts)
-    records = read_out(depth, frame, boxes, camera, run.opts, run.correction)
+    meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction)
     scale = _scale(run, frame, depth, camera)
-    extra = live.line_fields(tracking, frame, records, t0)
+    extra = live.line_fields(tracking, frame, meas, t0)
     _write(run, frame, depth, records, scale, live.latency_ms(frame, t0), extra)
     run.timed("output", t)
 

@@ -25,7 +25,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from depthnet.station.boxes import DEFAULT_FPS, Detection
+from depthnet.follow.types import Detection
+from depthnet.station.boxes import DEFAULT_FPS
 from depthnet.synthetic import frame_seed, render_scene
 
 __all__ = [
