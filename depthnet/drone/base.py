@@ -1,0 +1,159 @@
+"""The drone adapter interface, the registry of adapters by URL scheme, and the ``none`` adapter.
+
+An adapter owns the link to one vehicle. The ground station (and the simulator) call, in order:
+
+1. ``connect(timeout_s)``: wait for the link (heartbeat, state packets); `DroneError` naming the
+   URL when the vehicle is unreachable or silent. Nothing is sent to the vehicle that changes its
+   state before this returns, and nothing arms it, changes its mode or takes off unless
+   ``takeoff`` is called.
+2. ``takeoff(altitude_m, timeout_s)`` only when the user asked for it (``--takeoff``).
+3. ``send(cmd, command)`` for every supervised velocity setpoint (`depthnet.follow.types.
+   VelocityCommand`: m/s and rad/s in the map frame, ENU, or the body frame, FLU); the adapter
+   streams the latest one at its own rate (``setpoint_hz``) whatever the inference rate. ``command``
+   is the controller's command as JSON (`depthnet.follow.controller.Command.to_json`), for adapters
+   that forward it (``udp://``).
+4. ``hold()``: zero velocity, hold position (a stalled video, the supervisor's hold).
+5. ``land()`` or ``hover()`` on exit (``--on-exit``), then ``close()``.
+
+``telemetry()`` returns the latest `depthnet.follow.types.Telemetry`; ``stats()`` the counters
+that go into the run's summary (``setpoints_sent``, ...).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Any
+
+from depthnet.follow.types import HOLD, Telemetry, VelocityCommand
+
+
+class DroneError(RuntimeError):
+    """A drone link failed or refused a request; the message names the URL."""
+
+
+class DroneAdapter(ABC):
+    """One vehicle behind a URL (module docstring). Subclasses set ``scheme``."""
+
+    scheme: str = ""
+    #: "map" when the vehicle reports a position (odometry), else "body"
+    frame: str = "body"
+
+    def __init__(self, url: str, *, setpoint_hz: float = 20.0) -> None:
+        if not setpoint_hz > 0:
+            raise ValueError(f"setpoint_hz must be positive, got {setpoint_hz}")
+        self.url = url
+        self.setpoint_hz = float(setpoint_hz)
+        self.last: VelocityCommand = HOLD
+        self.lock = threading.Lock()
+
+    @abstractmethod
+    def connect(self, timeout_s: float = 5.0) -> None: ...
+
+    def takeoff(self, altitude_m: float, timeout_s: float = 60.0) -> None:
+        raise DroneError(f"{self.url}: this drone does not take off on command")
+
+    @abstractmethod
+    def send(self, cmd: VelocityCommand, command: dict[str, Any] | None = None) -> None: ...
+
+    def hold(self) -> None:
+        self.send(HOLD)
+
+    @abstractmethod
+    def land(self, timeout_s: float = 30.0) -> None: ...
+
+    def hover(self) -> None:
+        raise DroneError(f"{self.url}: this drone has no hold mode to hover in (use --on-exit land)")
+
+    @abstractmethod
+    def telemetry(self) -> Telemetry: ...
+
+    def stats(self) -> dict[str, Any]:
+        return {}
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> DroneAdapter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+#: URL scheme -> factory(url, **options) -> DroneAdapter
+DRONES: dict[str, Callable[..., DroneAdapter]] = {}
+
+
+def register(scheme: str) -> Callable:
+    """Class decorator: the adapter for URLs ``scheme:...`` (``scheme://...``)."""
+
+    def deco(cls):
+        DRONES[scheme] = cls
+        cls.scheme = scheme
+        return cls
+
+    return deco
+
+
+def scheme_of(url: str) -> str:
+    """The scheme of a drone URL: ``none``, ``udp``, ``mavlink``, ``tello``, ..."""
+    if not isinstance(url, str) or not url.strip():
+        raise ValueError(
+            f"--drone: expected none, udp://HOST:PORT, mavlink:CONNECTION or tello://HOST, got {url!r}"
+        )
+    return url.split(":", 1)[0].lower() if ":" in url else url.lower()
+
+
+def _load_builtin(scheme: str) -> None:
+    import importlib
+
+    module = {
+        "udp": "depthnet.drone.udp",
+        "mavlink": "depthnet.drone.mavlink",
+        "tello": "depthnet.drone.tello",
+    }
+    if scheme in module and scheme not in DRONES:
+        importlib.import_module(module[scheme])
+
+
+def open_drone(url: str, **options: Any) -> DroneAdapter:
+    """The adapter for ``url`` (not yet connected); ValueError for an unknown scheme or a malformed URL."""
+    scheme = scheme_of(url)
+    _load_builtin(scheme)
+    if scheme not in DRONES:
+        known = ", ".join(sorted({"none", "udp", "mavlink", "tello", *DRONES}))
+        raise ValueError(f"--drone {url!r}: unknown drone scheme {scheme!r}; known: {known}")
+    return DRONES[scheme](url, **options)
+
+
+@register("none")
+class NoDrone(DroneAdapter):
+    """Computes, logs and records the commands; sends nothing (the default)."""
+
+    def __init__(self, url: str = "none", **options: Any) -> None:
+        super().__init__(url, **options)
+        self.sent = 0
+        self.landed = False
+
+    def connect(self, timeout_s: float = 5.0) -> None:
+        pass
+
+    def send(self, cmd: VelocityCommand, command: dict[str, Any] | None = None) -> None:
+        with self.lock:
+            self.last = cmd
+            self.sent += 1
+
+    def land(self, timeout_s: float = 30.0) -> None:
+        self.landed = True
+
+    def hover(self) -> None:
+        pass
+
+    def telemetry(self) -> Telemetry:
+        return Telemetry(t=time.monotonic(), link_alive=True)
+
+    def stats(self) -> dict[str, Any]:
+        return {"setpoints_sent": self.sent}
