@@ -73,8 +73,8 @@ class DroneAdapter(ABC):
     def stats(self) -> dict[str, Any]:
         return {}
 
-    def close(self) -> None:
-        pass
+    def close(self) -> None:  # noqa: B027 - an adapter without resources has nothing to close
+        """Stop streaming and release the link (idempotent)."""
 
     def __enter__(self) -> DroneAdapter:
         return self
