@@ -6,12 +6,36 @@
 overrides are ModelConfig fields); ``weights=PATH`` a trained one in eval mode, from a depthnet
 checkpoint (``RUN/checkpoints/best.pt``) or a ``save_pretrained`` folder (config.json +
 model.safetensors). ``map_location`` places it. Nothing is downloaded: REPO_DIR is a local clone
-and the weights are local files (`depthnet.models.pretrained.hub_entry`).
+and the weights are local files (`depthnet.from_pretrained`).
 """
 
-from depthnet.models.pretrained import hub_entry as _hub_entry
+from depthnet.models import MODELS as _MODELS
+from depthnet.models import build_model as _build_model
+from depthnet.models.pretrained import from_pretrained as _from_pretrained
 
 dependencies = ["torch", "numpy", "safetensors"]
+
+
+def _hub_entry(name, weights=None, map_location="cpu", **overrides):
+    """The ``torch.hub`` entry point `name`: a random-init ``build_model(name, **overrides)`` for
+    ``weights=None`` (nothing is downloaded), else the network of `weights` (a checkpoint ``.pt``
+    or a ``save_pretrained`` folder, eval mode), which must hold a `name` network."""
+    if name not in _MODELS:
+        raise ValueError(f"unknown model name {name!r}; available: {', '.join(_MODELS)}")
+    if weights is None:
+        return _build_model(name, **overrides).to(map_location)
+    if overrides:
+        raise ValueError(
+            f"{name}: the network of weights={weights} is rebuilt from its own config; overrides "
+            f"{sorted(overrides)} are only for weights=None"
+        )
+    model = _from_pretrained(weights, map_location=map_location)
+    if model.config.name != name:
+        raise ValueError(
+            f"{weights} holds a {model.config.name} network, not {name}: "
+            f"torch.hub.load(REPO_DIR, {model.config.name!r}, source='local', weights=...)"
+        )
+    return model
 
 
 def _entry(name):

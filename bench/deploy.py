@@ -432,9 +432,9 @@ def main(argv=None) -> int:
         "notes": [],
     }
     if args.ckpt:
-        from depthnet.checkpoint import load_model
+        from depthnet.models.pretrained import from_pretrained
 
-        main_net, _ = load_model(args.ckpt)
+        main_net = from_pretrained(args.ckpt)
         main_net.eval()
     else:
         main_net = build_model(args.model).eval()

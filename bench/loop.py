@@ -5,9 +5,7 @@
                          [--detector yolo.onnx] [--threads N] [--json FILE]
 
 One frame of the closed-loop simulation (`depthnet.sim`: a room with a pedestrian 2 m ahead,
-480x640, the paper's focal) goes through the ground station's loop, the stages of the network's
-paper (Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural Networks:
-Part 2, §2.4-2.5, §3.1):
+480x640, the paper's focal) goes through the ground station's loop, the stages of [Part 2 §2.4-2.5, §3.1]:
 
 - ``detector``: `depthnet.runtime.detector.YoloDetector` (letterbox, ONNX Runtime - or OpenVINO in
   ``--precision`` with ``--backend openvino`` -, decode, NMS);

@@ -1,14 +1,13 @@
 """depthnet: monocular depth estimation for robots and drones.
 
-MiT (SegFormer) encoder + ASPP + a GLPDepth-style decoder with SimpleGate blocks (the network's
-paper: Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural Networks:
-Part 2), trained with the scale-invariant log loss on NYU Depth V2.
+MiT (SegFormer) encoder + ASPP + a GLPDepth-style decoder with SimpleGate blocks [Part 2], trained with the scale-invariant log loss on NYU Depth V2.
 
 ``import depthnet`` loads nothing else: no torch, no hydra (`depthnet.load` imports its backend on
 first use). The subpackages are imported by name
 (``depthnet.training``, ``depthnet.evaluation``, ...); the command line is ``depthnet``
 (depthnet/cli.py). The names of `_LAZY` are attributes that import their module on first use
-(PEP 562), e.g. ``depthnet.from_pretrained(DIR)`` (`depthnet.models.from_pretrained`, torch).
+(PEP 562), e.g. ``depthnet.from_pretrained(DIR)`` (`depthnet.models.pretrained.from_pretrained`,
+torch).
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "load": "depthnet.api",
     "DepthEstimator": "depthnet.api",
-    "from_pretrained": "depthnet.models",
+    "from_pretrained": "depthnet.models.pretrained",
 }
 
 __all__ = ["__version__", *_LAZY]

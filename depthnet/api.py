@@ -32,9 +32,8 @@ import numpy as np
 import depthnet
 from depthnet.errors import ModelInputError
 from depthnet.precision import get_precision
-from depthnet.runtime.frames import depth_at
+from depthnet.runtime.frames import IMAGE_EXTENSIONS, as_bgr, depth_at
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
-from depthnet.station.sources import IMAGE_EXTENSIONS, as_bgr
 
 __all__ = ["COLORS", "IMAGE_EXTENSIONS", "DepthEstimator", "ImageError", "load", "read_image", "to_bgr"]
 

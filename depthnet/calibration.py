@@ -1,5 +1,4 @@
-"""Linear depth correction D_c = c_o + c_s * D (the network's paper: Indoor Pedestrian-Following
-System by a Drone with Edge Computing and Neural Networks: Part 2, §2.3, eq. 3).
+"""Linear depth correction D_c = c_o + c_s * D [Part 2 §2.3, eq. 3].
 
 A network trained on NYU keeps the *order* of depths in a new room but not their metric
 values; the paper fits an offset ``c_o`` and a slope ``c_s`` by least squares between the
@@ -43,7 +42,6 @@ import csv
 import io
 import logging
 import math
-import os
 import sys
 import warnings
 from collections.abc import Sequence
@@ -56,6 +54,7 @@ import yaml
 
 from depthnet import plots
 from depthnet.config_checks import ConfigError, output_path
+from depthnet.files import write_text_atomic
 from depthnet.logs import logging_to
 
 log = logging.getLogger("depthnet.calibration")  # also when run as __main__ (python -m)
@@ -132,14 +131,7 @@ class LinearCorrection:
             "robust": False,
         }
         doc.update(metadata)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")  # whole file or none: a failed write keeps the old one
-        try:
-            tmp.write_text(yaml.safe_dump(doc, sort_keys=False))
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        write_text_atomic(path, yaml.safe_dump(doc, sort_keys=False))  # a failed write keeps the old file
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> LinearCorrection:

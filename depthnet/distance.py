@@ -1,11 +1,9 @@
 """Distance read-outs on a metric depth map for the ground station.
 
 - Read-outs of the distance to the object in a detection box, one registry (`READOUTS`):
-  "17pt", the mean depth of 17 points around the box centre (the network's paper: Indoor
-  Pedestrian-Following System by a Drone with Edge Computing and Neural Networks: Part 2,
-  §2.4; the pattern is :func:`seventeen_point_pattern`), and "d_min" / "d_avg" / "d_median" over
-  the box's pixels (Machkour et al., Monocular Based Navigation System for Autonomous Ground
-  Robots Using Multiple Deep Learning Models, IJCIS 2023, §3.1); the same reducers over a
+  "17pt", the mean depth of 17 points around the box centre [Part 2 §2.4] (the pattern is
+  :func:`seventeen_point_pattern`), and "d_min" / "d_avg" / "d_median" over the box's pixels
+  [Machkour 2023 §3.1]; the same reducers over a
   segmentation mask (:func:`mask_distance`).
 - Horizontal distance D_xy = D cos(theta), theta = pitch + mounting offset (the network's paper,
   eq. 4) and bearing psi = atan2(W/2 - x_obj, f) (the network's paper, §2.4).

@@ -1,4 +1,6 @@
-"""Output paths checked before the work: a typo or a read-only folder costs a second, not a run (torch-free).
+"""Output files: paths checked before the work, and the one atomic write (torch-free).
+
+A typo or a read-only folder costs a second, not a run.
 
 `check_output_path` changes nothing on disk: a file that exists is not opened (so not
 truncated), missing folders are not created, and writability of the folder is tested with a
@@ -10,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from depthnet.errors import OutputPathError
@@ -50,3 +53,45 @@ def check_output_path(path: str | Path, what: str, *, replace: bool = False) -> 
     with contextlib.suppress(OSError):
         os.unlink(probe)
     return path
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, *, suffix: str = ".tmp", fsync: bool = True) -> Iterator[Path]:
+    """A temporary file beside ``path`` to write; renamed over ``path`` when the block ends
+    without an exception, removed when it raises (Ctrl-C included). A reader of ``path`` sees the
+    old file or the new one, never half of one. Missing parent folders are created.
+
+    The temporary is ``.<name>.<random><suffix>`` in the same folder (a rename within one file
+    system is atomic); ``suffix`` keeps an extension a writer needs (OpenCV picks the format by it).
+    The file gets the permissions of an ordinary new file (umask), not mkstemp's 0600.
+    ``fsync``: flush the data to disk before the rename, so a power cut leaves one of the two.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        if fsync:
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_atomic(path: str | Path, write: Callable[[Path], None], **options) -> Path:
+    """``write(tmp)`` into `atomic_path` (``options`` as there); returns ``path``."""
+    with atomic_path(path, **options) as tmp:
+        write(tmp)
+    return Path(path)
+
+
+def write_text_atomic(path: str | Path, text: str, **options) -> Path:
+    """``text`` written to ``path`` by `write_atomic`."""
+    return write_atomic(path, lambda tmp: tmp.write_text(text), **options)

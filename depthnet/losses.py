@@ -1,5 +1,4 @@
-"""Scale-invariant log loss (Eigen et al., NIPS 2014; the network's paper: Indoor
-Pedestrian-Following System by a Drone with Edge Computing and Neural Networks: Part 2, eq. 1-2).
+"""Scale-invariant log loss [Eigen 2014; Part 2 eq. 1-2].
 
     d_i = log y_i - log y*_i
     L   = (1/n) sum d_i^2 - (lambda/n^2) (sum d_i)^2

@@ -1,7 +1,6 @@
 """Comparison tables: published NYU numbers next to our evaluated runs.
 
-Published rows are Table 1 of the network's paper (Indoor Pedestrian-Following System by a
-Drone with Edge Computing and Neural Networks: Part 2; NYU Depth V2, Eigen crop, 654 test
+Published rows are Table 1 of [Part 2] (NYU Depth V2, Eigen crop, 654 test
 images, depth 1e-3..10 m); BTS's sq rel, RMSE log and SILog come from the BTS README (PyTorch
 version). SILog follows the BTS convention, 100 * sqrt(mean e^2 - mean(e)^2).
 

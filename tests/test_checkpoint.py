@@ -6,8 +6,9 @@ import pytest
 import torch
 
 import depthnet
-from depthnet.checkpoint import load_checkpoint, load_model, model_checkpoint, save_checkpoint, strip_prefixes
+from depthnet.checkpoint import load_checkpoint, model_checkpoint, save_checkpoint, strip_prefixes
 from depthnet.models import build_model
+from depthnet.models.pretrained import from_pretrained
 
 
 def test_round_trip_rebuilds_model_from_checkpoint_alone(tmp_path):
@@ -17,7 +18,7 @@ def test_round_trip_rebuilds_model_from_checkpoint_alone(tmp_path):
     assert path.exists() and not list(path.parent.glob("*.tmp"))
     raw = torch.load(path, weights_only=True)  # readable with weights_only
     assert raw["format"] == "depthnet-checkpoint" and raw["step"] == 3 and "version" in raw
-    loaded, ckpt = load_model(path)
+    loaded = from_pretrained(path)
     assert loaded.config.max_depth == 7.5 and loaded.config.name == "depthnet_b0"
     x = torch.randn(1, 3, 64, 64)
     with torch.no_grad():
@@ -28,7 +29,7 @@ def test_a_checkpoint_of_an_older_version_with_model_config_extra_loads(tmp_path
     model = build_model("depthnet_b0")
     state = model_checkpoint(model)
     state["model_config"]["extra"] = {}  # a field ModelConfig no longer has
-    loaded, _ = load_model(save_checkpoint(tmp_path / "old.pt", state))
+    loaded = from_pretrained(save_checkpoint(tmp_path / "old.pt", state))
     assert loaded.config == model.config
 
 
@@ -37,7 +38,7 @@ def test_prefixes_are_stripped(tmp_path):
     state = model_checkpoint(model)
     state["model"] = {f"module._orig_mod.{k}": v for k, v in state["model"].items()}
     save_checkpoint(tmp_path / "c.pt", state)
-    loaded, _ = load_model(tmp_path / "c.pt")
+    loaded = from_pretrained(tmp_path / "c.pt")
     assert set(loaded.state_dict()) == set(model.state_dict())
     assert strip_prefixes({"module.a.b": 1, "_orig_mod.c": 2}) == {"a.b": 1, "c": 2}
 
@@ -47,7 +48,7 @@ def test_other_architecture_lists_mismatched_keys(tmp_path):
     state["model_config"] = build_model("depthnet_b0").config.to_dict()
     save_checkpoint(tmp_path / "wrong.pt", state)
     with pytest.raises(ValueError, match="missing keys .*decoder.aspp") as e:
-        load_model(tmp_path / "wrong.pt")
+        from_pretrained(tmp_path / "wrong.pt")
     assert "unexpected keys" in str(e.value) and "wrong.pt" in str(e.value)
 
 
@@ -56,7 +57,7 @@ def test_shape_mismatch_is_named(tmp_path):
     state["model_config"] = build_model("depthnet_b0", decoder_channels=32).config.to_dict()
     save_checkpoint(tmp_path / "s.pt", state)
     with pytest.raises(ValueError, match="shape mismatches"):
-        load_model(tmp_path / "s.pt")
+        from_pretrained(tmp_path / "s.pt")
 
 
 def test_bad_files_get_clear_errors(tmp_path):

@@ -23,10 +23,10 @@ from train_utils import make_cfg, state_dicts_equal
 import depthnet
 from depthnet.checkpoint import model_checkpoint, save_checkpoint
 from depthnet.export.exporter import run_export
-from depthnet.models import DepthNetwork, build_model, from_pretrained, is_pretrained_dir, list_models
+from depthnet.models import DepthNetwork, build_model, is_pretrained_dir, list_models
 from depthnet.models.card import SEGFORMER_LICENSE
 from depthnet.models.hub import CARD_NAME, CONFIG_NAME, WEIGHTS_NAME
-from depthnet.models.pretrained import export_pretrained, load_network
+from depthnet.models.pretrained import export_pretrained, from_pretrained
 from depthnet.tables import COLUMNS, METRIC_KEYS
 from depthnet.training.resume import resolved_config
 
@@ -265,8 +265,7 @@ def test_export_format_pretrained_through_the_cli(b0_run, tmp_path):
     )
     assert run.returncode == 0, run.stderr[-3000:]
     assert f"wrote {out}" in run.stdout
-    loaded, source = load_network(out)
-    assert source == {"pretrained": str(out)}
+    loaded = from_pretrained(out)
     assert not state_dicts_equal(loaded.state_dict(), model.state_dict())
     assert metrics_row(card_parts(out)[1])  # the metrics table is there
     assert not list(tmp_path.glob("*.onnx")) and not list(tmp_path.glob("*.log"))
@@ -307,7 +306,7 @@ def test_missing_folder_and_files_are_named(saved, tmp_path):
     save_checkpoint(ckpt, model_checkpoint(perturbed("depthnet_b0")))
     with pytest.raises(ValueError, match=rf"{re.escape(str(ckpt))} is a file.*format=pretrained"):
         from_pretrained(ckpt)
-    assert load_network(ckpt)[0].config.name == "depthnet_b0"  # load_network takes either
+    assert from_pretrained(ckpt).config.name == "depthnet_b0"  # a checkpoint file or a folder
 
     (saved / WEIGHTS_NAME).rename(saved / "pytorch_model.bin")
     with pytest.raises(

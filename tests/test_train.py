@@ -11,10 +11,11 @@ import pytest
 import torch
 from train_utils import make_cfg, state_dicts_equal, tb_image_tags, tb_scalars
 
-from depthnet.checkpoint import load_checkpoint, load_model
+from depthnet.checkpoint import load_checkpoint
 from depthnet.data import build_dataset
 from depthnet.inference import predict_depth
 from depthnet.metrics import DepthMetricAccumulator
+from depthnet.models.pretrained import from_pretrained
 from depthnet.training import loop, resume
 from depthnet.training.config import ConfigError, autocast_dtype, check_config
 from depthnet.training.distributed import StrideSampler
@@ -94,7 +95,10 @@ def test_checkpoint_contents_load_with_weights_only(finished_run):
 
 def test_train_then_load_model_rebuilds_the_network(finished_run):
     run_dir, summary = finished_run
-    model, ckpt = load_model(run_dir / "checkpoints" / "last.pt")
+    model, ckpt = (
+        from_pretrained(run_dir / "checkpoints" / "last.pt"),
+        load_checkpoint(run_dir / "checkpoints" / "last.pt"),
+    )
     assert model.config.name == "depthnet_b0"
     assert model.config.max_depth == 10.0 and model.config.drop_path_rate == 0.0
     assert state_dicts_equal(model.state_dict(), ckpt["model"]) == []
@@ -464,7 +468,7 @@ def test_channels_last_and_compile_train_the_same_and_save_plain_keys(tmp_path):
         "trainer.compile_backend=eager",
     )
     assert summary["steps"] == 2
-    model, ckpt = load_model(tmp_path / "fast" / "checkpoints" / "last.pt")
+    ckpt = load_checkpoint(tmp_path / "fast" / "checkpoints" / "last.pt")
     assert not any("_orig_mod" in k for k in ckpt["model"])
     a, b = _final_params(tmp_path / "plain"), _final_params(tmp_path / "fast")
     assert a.keys() == b.keys()
@@ -498,7 +502,10 @@ def test_glpdepth_recipe_groups_train(tmp_path):
         "trainer.val_at_end=true",
     )
     assert summary["steps"] == 4 and summary["final_metrics"]["abs_rel"] is not None
-    model, ckpt = load_model(tmp_path / "checkpoints" / "last.pt")
+    model, ckpt = (
+        from_pretrained(tmp_path / "checkpoints" / "last.pt"),
+        load_checkpoint(tmp_path / "checkpoints" / "last.pt"),
+    )
     assert model.config.arch == "glpdepth" and ckpt["config"]["optim"]["name"] == "adam"
     assert ckpt["optimizer"]["param_groups"][0]["lr"] > 0
 

@@ -9,10 +9,10 @@ import torch
 from omegaconf import open_dict
 from train_utils import make_cfg
 
-from depthnet.checkpoint import load_model
 from depthnet.data import build_dataset
 from depthnet.inference import predict_depth
 from depthnet.metrics import DepthMetricAccumulator
+from depthnet.models.pretrained import from_pretrained
 from depthnet.training import loop
 
 NUM_HELD_OUT = 64
@@ -52,7 +52,7 @@ def test_quickstart_beats_the_best_constant_depth(tmp_path):
     summary = loop.main(cfg)
     assert summary["steps"] == cfg.trainer.max_steps
 
-    model, _ = load_model(tmp_path / "checkpoints" / "last.pt")
+    model = from_pretrained(tmp_path / "checkpoints" / "last.pt")
     with open_dict(cfg):
         cfg.data.num_test = NUM_HELD_OUT
     held_out = build_dataset(cfg.data, "test")  # never seen in training or model selection

@@ -269,7 +269,11 @@ def test_a_signal_in_the_middle_of_a_checkpoint_write_waits_for_the_file(tmp_pat
 def test_temporaries_a_kill_left_are_removed_at_the_next_start(tmp_path):
     summary = loop.main(make_cfg(tmp_path, *TWO_STEPS[len(TINY) :]))
     ckpt_dir = tmp_path / "checkpoints"
-    left = [ckpt_dir / ".last.pt.k2j3h4.tmp", ckpt_dir / ".best.pt.copy.tmp", tmp_path / ".metrics.json.tmp"]
+    left = [
+        ckpt_dir / ".last.pt.k2j3h4.tmp",
+        ckpt_dir / ".best.pt.copy.tmp",
+        tmp_path / ".metrics.json.x1y2.tmp",
+    ]
     for p in left:
         p.write_bytes(b"half a file")
     keep = ckpt_dir / "notes.tmp"  # not a name an atomic write uses

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from depthnet.camera import depth_to_mm_uint16
+from depthnet.files import write_atomic
 
 cv2.setNumThreads(0)  # DataLoader workers provide the parallelism; keep OpenCV single-threaded
 
@@ -88,13 +89,14 @@ def write_image_atomic(path: str | os.PathLike, img: np.ndarray, params: list[in
     ``img`` is RGB (HxWx3) or single-channel; RGB is converted to OpenCV's BGR here.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-    if not cv2.imwrite(str(tmp), img, params or []):
-        raise DataError(f"cannot write image: {tmp}")
-    os.replace(tmp, path)
+
+    def write(tmp: Path) -> None:
+        if not cv2.imwrite(str(tmp), img, params or []):
+            raise DataError(f"cannot write image: {path}")
+
+    write_atomic(path, write, suffix=path.suffix, fsync=False)
 
 
 def write_depth_png(path: str | os.PathLike, depth_m: np.ndarray) -> None:

@@ -33,7 +33,6 @@ from typing import Any
 from torch.utils.data import Dataset
 
 from depthnet import plots, tables
-from depthnet.checkpoint import load_model
 from depthnet.data import build_dataset
 from depthnet.distance import static_target_table
 from depthnet.evaluation.loop import run_inference, select_indices, write_per_image_csv
@@ -49,6 +48,7 @@ from depthnet.evaluation.targets import (
 from depthnet.logs import FILE_ONLY, logging_to
 from depthnet.metrics import METRIC_KEYS, format_metrics
 from depthnet.models import count_parameters
+from depthnet.models.pretrained import from_pretrained
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +78,7 @@ def evaluate_checkpoint(
 ) -> dict[str, Any]:
     """Evaluate one checkpoint under `protocol`; `ev` (the ``eval`` config) chooses the outputs:
     results, CSV, figures, static targets and (optionally) the sensitivity table."""
-    model, _ = load_model(ckpt_path, map_location=protocol.device)
+    model = from_pretrained(ckpt_path, map_location=protocol.device)
     out_dir.mkdir(parents=True, exist_ok=True)
     figure_indices = (
         select_indices(len(dataset), int(ev["num_figure_images"]), int(ev["seed"]), ev.get("figure_indices"))

@@ -26,7 +26,7 @@ from torch import nn
 import depthnet.data
 from depthnet.calibration import LinearCorrection
 from depthnet.camera import SIZE_MULTIPLE
-from depthnet.checkpoint import check_finite_weights, load_model
+from depthnet.checkpoint import check_finite_weights
 from depthnet.errors import (
     ExportError,
     ModelInputError,
@@ -45,7 +45,7 @@ from depthnet.files import check_output_path
 from depthnet.follow.correction import inverted_correction_warning
 from depthnet.inference import frame_to_tensor, normalize, predict_depth
 from depthnet.logs import FILE_ONLY, logging_to
-from depthnet.models.pretrained import run_pretrained_export
+from depthnet.models.pretrained import from_pretrained, run_pretrained_export
 from depthnet.runtime.contract import (
     DEPTH_OUTPUT,
     FRAME_INPUT,
@@ -354,7 +354,7 @@ def _run_export(cfg, model: nn.Module | None, echo: Callable[[str], None]) -> Ex
     ckpt_path = None
     if model is None:
         ckpt_path = cfg.ckpt_path
-        model, _ = load_model(ckpt_path)
+        model = from_pretrained(ckpt_path)
     check_finite_weights(model.state_dict(), str(ckpt_path or type(model).__name__))
     model = model.eval()
     tmp = output.with_name(output.name + ".tmp")

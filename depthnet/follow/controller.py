@@ -1,7 +1,6 @@
 """P-type tracking controller of the pedestrian-following drone (pure computation, no I/O).
 
-Source: the network's paper (Indoor Pedestrian-Following System by a Drone with Edge Computing
-and Neural Networks: Part 2, §2.5 "Tracking Control" and §3.1 "Experimental Setup").
+Source: [Part 2 §2.5 "Tracking Control" and §3.1 "Experimental Setup"].
 
 Geometry (map frame x/y, angles in radians, positive counter-clockwise seen from above, the
 yaw convention of :mod:`depthnet.camera`): drone position p_d, yaw psi_d; bearing of the target

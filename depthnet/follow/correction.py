@@ -1,8 +1,7 @@
 """The linear correction on the deployment side: read-out distances, never the depth map (torch-free).
 
 The network's paper corrects the distance read out for a detection, D_c = c_o + c_s * D
-(Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural Networks:
-Part 2, §2.3, eq. 3). Applied to the whole map before the read-out, a correction with
+[Part 2 §2.3, eq. 3]. Applied to the whole map before the read-out, a correction with
 c_s < 0 (the paper's own c_o = 1.29, c_s = -0.89) would turn every pixel deeper than
 -c_o / c_s = 1.45 m into an invalid (<= 0) one and change what min / median / the 17-point
 mean pick; applied to the read-out it is eq. 3 exactly, for every read-out method. A

@@ -1,8 +1,6 @@
 """One way to build a network: `build_model(name)` / `build_model_from_config(cfg)`.
 
-Names (`list_models()`, the `MODELS` registry): ``depthnet_b0`` .. ``depthnet_b5`` (the
-network of Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural
-Networks: Part 2, §2.2; ``depthnet_b4`` is the paper's network) and ``glpdepth_b0`` ..
+Names (`list_models()`, the `MODELS` registry): ``depthnet_b0`` .. ``depthnet_b5`` (the network of [Part 2 §2.2]; ``depthnet_b4`` is the paper's network) and ``glpdepth_b0`` ..
 ``glpdepth_b5`` (the GLPDepth baseline, Kim et al. 2022). Decoders: the `DECODERS` registry.
 Training, evaluation, export and the tests all build networks here. A trained network is saved
 with ``model.save_pretrained(DIR)`` and read back with `from_pretrained` (`depthnet.models.hub`).
@@ -29,7 +27,6 @@ __all__ = [
     "DepthNetwork",
     "build_model",
     "build_model_from_config",
-    "from_pretrained",
     "is_pretrained_dir",
     "model_config_for",
     "list_models",
@@ -80,12 +77,6 @@ def build_model_from_config(
 def build_model(name: str, pretrained: str | Path | None = None, **overrides: Any) -> DepthNetwork:
     """``build_model("depthnet_b4", pretrained="mit_b4.pth", max_depth=10.0)``."""
     return build_model_from_config(model_config_for(name, **overrides), pretrained=pretrained)
-
-
-def from_pretrained(directory: str | Path, map_location: Any = "cpu") -> DepthNetwork:
-    """The network a ``save_pretrained(DIR)`` folder holds (config.json + model.safetensors), read
-    from the local folder `directory` bit-exact, in eval mode on `map_location`; never downloads."""
-    return DepthNetwork.from_pretrained(directory, map_location=map_location)
 
 
 def count_parameters(model) -> int:

@@ -30,8 +30,7 @@ class ModelConfig:
     """Everything needed to rebuild a network.
 
     arch: the decoder, a `DECODERS` name: ``"depthnet"`` (MiT + ASPP + SimpleGate decoder of
-        Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural Networks:
-        Part 2, §2.2) or ``"glpdepth"`` (Kim et al., GLPDepth, 2022, the baseline).
+        [Part 2 §2.2]) or ``"glpdepth"`` (Kim et al., GLPDepth, 2022, the baseline).
     encoder: MiT variant, ``"mit_b0"`` .. ``"mit_b5"``.
     max_depth: the sigmoid output is multiplied by this (metres; 10 for NYU).
     decoder_channels: decoder width (GLPDepth uses 64).

@@ -5,8 +5,7 @@
   bottleneck on the stride-32 map, 1x1 skip projections of the stride-16 and stride-8 maps,
   three Selective Feature Fusion (SFF) modules with Conv-BN-ReLU, five bilinear x2 upsamplings
   and a Conv-ReLU-Conv head.
-* `ASPPSimpleGateDecoder` is the decoder of the network's paper (Indoor Pedestrian-Following
-  System by a Drone with Edge Computing and Neural Networks: Part 2, §2.2, Fig. 1-2): ASPP
+* `ASPPSimpleGateDecoder` is the decoder of [Part 2 §2.2, Fig. 1-2]: ASPP
   right after the encoder, channel reduction, three DecoderBlocks merging the three skip
   connections, a ConvBlock head; every GLPDepth "Conv(c) + BN + ReLU" becomes "Conv(2c) +
   SimpleGate" (NAFNet, Chen et al. 2022), so the decoder has no normalisation layer and widths

@@ -18,15 +18,16 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
 import torch
 
+from depthnet.files import write_atomic
 from depthnet.models.card import model_card, read_results
 from depthnet.models.config import ModelConfig
+from depthnet.state_dict import check_finite_weights, load_state_dict_checked
 
 __all__ = [
     "CARD_NAME",
@@ -79,7 +80,7 @@ def _local_folder(path: str | os.PathLike) -> Path:
         raise ValueError(
             f"{folder} is a file; from_pretrained takes the folder save_pretrained writes ({CONFIG_NAME}, "
             f"{WEIGHTS_NAME}, {CARD_NAME}). A training checkpoint is loaded with "
-            "depthnet.checkpoint.load_model, or turned into such a folder with "
+            "depthnet.from_pretrained (a checkpoint file works too), or turned into such a folder with "
             f"depthnet export ckpt_path={folder} format=pretrained output=DIR"
         )
     return folder
@@ -136,21 +137,6 @@ def read_weights(folder: str | os.PathLike) -> dict[str, torch.Tensor]:
         raise ValueError(f"{path}: cannot read the weights ({type(e).__name__}: {e})") from e
 
 
-def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    """`write(tmp)` beside `path`, then rename: a reader never sees half a file."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would hide the file from other users
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save_pretrained(
     model: torch.nn.Module,
     save_directory: str | os.PathLike,
@@ -173,7 +159,6 @@ def save_pretrained(
     Weights with NaN/inf values are refused. Files are written atomically; a folder holding
     another library's config.json is not overwritten.
     """
-    from depthnet.checkpoint import check_finite_weights  # cycle: it imports depthnet.models
 
     config: ModelConfig = model.config
     folder = Path(save_directory)
@@ -194,10 +179,10 @@ def save_pretrained(
     )
     folder.mkdir(parents=True, exist_ok=True)
     metadata = {"format": "pt", "library": "depthnet", "model": config.name}
-    _write_atomic(folder / WEIGHTS_NAME, lambda p: _safetensors().save_file(state, str(p), metadata=metadata))
-    _write_atomic(folder / CARD_NAME, lambda p: p.write_text(card, encoding="utf-8"))
+    write_atomic(folder / WEIGHTS_NAME, lambda p: _safetensors().save_file(state, str(p), metadata=metadata))
+    write_atomic(folder / CARD_NAME, lambda p: p.write_text(card, encoding="utf-8"))
     text = json.dumps(config.to_dict(), indent=2) + "\n"
-    _write_atomic(folder / CONFIG_NAME, lambda p: p.write_text(text, encoding="utf-8"))
+    write_atomic(folder / CONFIG_NAME, lambda p: p.write_text(text, encoding="utf-8"))
     return folder
 
 
@@ -216,7 +201,6 @@ class PretrainedMixin:
     def from_pretrained(cls: type[T], directory: str | os.PathLike, map_location: Any = "cpu") -> T:
         """The network saved in the local folder `directory`, in eval mode on `map_location`;
         the weights are loaded bit-exact and must fit the config (every key, every shape)."""
-        from depthnet.checkpoint import load_state_dict_checked  # cycle: it imports depthnet.models
 
         folder = _local_folder(directory)
         config = read_config(folder)

@@ -1,8 +1,8 @@
 """A trained network from whatever holds it, and the checkpoint -> Hub folder export.
 
-`load_network(path)` takes a depthnet checkpoint (``.pt``) or a ``save_pretrained`` folder and
+`from_pretrained(path)` takes a depthnet checkpoint (``.pt``) or a ``save_pretrained`` folder and
 returns the network: `depthnet.load` (the estimator) and the ``torch.hub`` entry points of the
-repository's ``hubconf.py`` (`hub_entry`) go through it. `export_pretrained` writes the folder
+repository's ``hubconf.py`` go through it. `export_pretrained` writes the folder
 of `depthnet.models.hub` from a checkpoint, with the model card's recipe from the checkpoint's
 resolved config; ``depthnet export ckpt_path=... format=pretrained output=DIR [results=...]``
 runs it (`run_pretrained_export`).
@@ -18,11 +18,12 @@ from typing import Any
 
 import torch
 
-from depthnet.checkpoint import load_model
-from depthnet.models import MODELS, DepthNetwork, build_model
+from depthnet.checkpoint import load_checkpoint
+from depthnet.models import DepthNetwork, ModelConfig, build_model_from_config
 from depthnet.models.hub import CARD_NAME, CONFIG_NAME, WEIGHTS_NAME
+from depthnet.state_dict import load_state_dict_checked
 
-__all__ = ["EXPORT_FORMATS", "export_pretrained", "hub_entry", "load_network", "run_pretrained_export"]
+__all__ = ["EXPORT_FORMATS", "export_pretrained", "from_pretrained", "run_pretrained_export"]
 
 #: ``format`` values of configs/export.yaml.
 EXPORT_FORMATS = ("onnx", "pretrained")
@@ -30,37 +31,40 @@ EXPORT_FORMATS = ("onnx", "pretrained")
 _TRAINING_KEYS = ("step", "epoch", "best_metric", "best_step", "monitor")
 
 
-def load_network(path: str | os.PathLike, map_location: Any = "cpu") -> tuple[DepthNetwork, dict[str, Any]]:
-    """``(network in eval mode, source)`` from a checkpoint file or a ``save_pretrained`` folder;
-    `source` is the checkpoint dict, or ``{"pretrained": folder}`` for a folder."""
+def network_from_checkpoint(ckpt: Mapping[str, Any], source: str | Path = "checkpoint"):
+    """The network a loaded checkpoint (`load_checkpoint`) describes, rebuilt from its
+    ``model_config`` alone and loaded strictly, in eval mode (`from_pretrained` reads the file)."""
+    try:
+        config = ModelConfig.from_dict(dict(ckpt["model_config"]))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{source}: invalid model_config: {e}") from e
+    model = build_model_from_config(config)
+    load_state_dict_checked(model, ckpt["model"], source=str(source))
+    return model.eval()
+
+
+def from_pretrained(path: str | os.PathLike, map_location: Any = "cpu") -> DepthNetwork:
+    """The trained network (an ``nn.Module`` in eval mode on `map_location`) of a
+    ``save_pretrained`` folder (config.json + model.safetensors, bit-exact) or a depthnet training
+    checkpoint (``RUN/checkpoints/best.pt``). Local files only: nothing is downloaded.
+
+    Args:
+        path: the folder or the checkpoint file.
+        map_location: where the weights go (``"cpu"``, ``"cuda"``, a torch.device).
+
+    Returns:
+        The `DepthNetwork`, rebuilt from the saved config alone.
+
+    Raises:
+        FileNotFoundError: nothing at `path`.
+        ValueError: not a depthnet folder or checkpoint (the message says what it is), or weights
+            that do not match the network.
+    """
     path = Path(path)
     if path.is_dir():
-        return DepthNetwork.from_pretrained(path, map_location=map_location), {"pretrained": str(path)}
-    return load_model(path, map_location=map_location)
-
-
-def hub_entry(
-    name: str, weights: str | os.PathLike | None = None, map_location: Any = "cpu", **overrides: Any
-):
-    """The ``torch.hub`` entry point `name`: a random-init ``build_model(name, **overrides)`` for
-    ``weights=None`` (nothing is downloaded), else the network of `weights` (a checkpoint ``.pt``
-    or a ``save_pretrained`` folder, eval mode), which must hold a `name` network."""
-    if name not in MODELS:
-        raise ValueError(f"unknown model name {name!r}; available: {', '.join(MODELS)}")
-    if weights is None:
-        return build_model(name, **overrides).to(map_location)
-    if overrides:
-        raise ValueError(
-            f"{name}: the network of weights={weights} is rebuilt from its own config; overrides "
-            f"{sorted(overrides)} are only for weights=None"
-        )
-    model, _ = load_network(weights, map_location=map_location)
-    if model.config.name != name:
-        raise ValueError(
-            f"{weights} holds a {model.config.name} network, not {name}: "
-            f"torch.hub.load(REPO_DIR, {model.config.name!r}, source='local', weights=...)"
-        )
-    return model
+        return DepthNetwork.from_pretrained(path, map_location=map_location)
+    ckpt = load_checkpoint(path, map_location=map_location)
+    return network_from_checkpoint(ckpt, path).to(map_location)
 
 
 def export_pretrained(
@@ -73,7 +77,8 @@ def export_pretrained(
     """The ``save_pretrained`` folder of the checkpoint `ckpt_path` at `output`: the card's
     recipe is the checkpoint's resolved training config (``config``), its training state the
     step / epoch / best metric, its metrics those of `results` (an evaluator results.json)."""
-    model, ckpt = load_model(ckpt_path)
+    ckpt = load_checkpoint(ckpt_path)
+    model = network_from_checkpoint(ckpt, ckpt_path)
     training = {k: ckpt[k] for k in _TRAINING_KEYS if k in ckpt}
     return model.save_pretrained(
         output, results=results, recipe=ckpt.get("config"), training=training or None, license=license

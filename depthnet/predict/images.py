@@ -39,7 +39,7 @@ from depthnet.api import IMAGE_EXTENSIONS, ImageError, load, read_image
 from depthnet.camera import depth_to_mm_uint16
 from depthnet.errors import ModelInputError, ProviderUnavailableError
 from depthnet.predict.pointcloud import backproject, camera_matrix, write_ply
-from depthnet.station.sources import as_bgr
+from depthnet.runtime.frames import as_bgr
 from depthnet.viz import COLORMAPS, colorize_depth, open_video_writer
 
 __all__ = ["FORMATS", "VIDEO_EXTENSIONS", "build_parser", "colorbar_image", "main", "nice_step"]

@@ -1,8 +1,6 @@
 """YOLO person detector in the loop: an ultralytics-format ONNX model run with ONNX Runtime.
 
-The pedestrian-following system pairs YOLO boxes with the depth map (the network's paper:
-Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural Networks: Part 2,
-§3.1); :class:`YoloDetector` turns one BGR frame into :class:`Detection` boxes in frame pixels.
+The pedestrian-following system pairs YOLO boxes with the depth map [Part 2 §3.1]; :class:`YoloDetector` turns one BGR frame into :class:`Detection` boxes in frame pixels.
 
 Model contract (the ultralytics / YOLOv5 ONNX exports):
 

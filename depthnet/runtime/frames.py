@@ -109,3 +109,31 @@ def normalized_nchw(
 def depth_at(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """An HxW depth map resized bilinearly back to the frame's (H, W)."""
     return resize_bilinear(depth, size)
+
+
+#: image file suffixes read as images (by OpenCV) by the folder source and `depthnet predict`
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
+
+
+def as_bgr(image) -> tuple[np.ndarray | None, str | None]:
+    """Normalise a decoded frame to BGR uint8 HxWx3: grey -> BGR, BGRA -> BGR, 16-bit -> 8-bit.
+    Returns (None, reason) for empty or unusable frames."""
+    if image is None:
+        return None, "unreadable"
+    if not isinstance(image, np.ndarray) or image.size == 0 or image.ndim not in (2, 3):
+        return None, "empty"
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    elif image.dtype != np.uint8:
+        return None, f"unsupported dtype {image.dtype}"
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    elif image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    elif image.shape[2] == 1:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    elif image.shape[2] != 3:
+        return None, f"{image.shape[2]} channels"
+    if min(image.shape[:2]) < 2:
+        return None, "empty"
+    return np.ascontiguousarray(image), None

@@ -9,9 +9,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from depthnet.checkpoint import check_finite_weights, load_model
+from depthnet.checkpoint import check_finite_weights
 from depthnet.errors import ModelInputError, ProviderUnavailableError
 from depthnet.inference import frame_to_tensor, network_input, predict_depth, prepare_inference_model
+from depthnet.models.pretrained import from_pretrained
 from depthnet.precision import get_precision, names
 from depthnet.runtime.contract import DeployMetadata
 from depthnet.runtime.frames import check_frame
@@ -58,7 +59,7 @@ class TorchDepthModel:
             self.path = Path(model_or_path)
             if not self.path.is_file():
                 raise FileNotFoundError(f"checkpoint not found: {self.path}")
-            net, _ = load_model(self.path)
+            net = from_pretrained(self.path)
         if not hasattr(net, "config") or not hasattr(net.config, "to_dict"):
             raise ModelInputError(f"{self.path}: not a depthnet network (no model config)")
         check_finite_weights(net.state_dict(), str(self.path))

@@ -1,7 +1,6 @@
 """Closed-loop simulation of the pedestrian-following drone (``depthnet simulate``).
 
-The loop of the network's paper (Indoor Pedestrian-Following System by a Drone with Edge
-Computing and Neural Networks: Part 2, §2.5 and §3) closed on the built-in renderer: the drone's
+The loop of [Part 2 §2.5 and §3] closed on the built-in renderer: the drone's
 camera view of a room with a pedestrian -> boxes (the renderer's, or a YOLO detector's) -> depth
 (the true depth, or a network's) -> read-out -> the P-type tracking controller -> planar drone
 dynamics. Modules:

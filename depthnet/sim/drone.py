@@ -14,8 +14,7 @@ integrated with explicit Euler steps of at most ``physics_dt_s``; the walls stop
 leaves the drone ``tau_pos * w`` off its command (while the speed limit is not reached).
 
 Disturbances, standing in for the ground effect to which the network's paper ascribes the
-oscillation of its flight experiment (Indoor Pedestrian-Following System by a Drone with Edge
-Computing and Neural Networks: Part 2, §3):
+oscillation of its flight experiment [Part 2 §3]:
 
 - ``none``;
 - ``push``: a constant velocity ``push`` (m/s) from ``start_s`` on;

@@ -1,5 +1,4 @@
-"""Figures of a closed-loop run, like the flight figures of the network's paper (Indoor
-Pedestrian-Following System by a Drone with Edge Computing and Neural Networks: Part 2, Figs. 7-10):
+"""Figures of a closed-loop run, like the flight figures of [Part 2 Figs. 7-10]:
 
 - ``trajectory``: top-down view of the room, the drone's path with its heading, the pedestrian's
   path and the position commands p_c;

@@ -30,8 +30,7 @@ from the camera to the surface points that the pedestrian's own pixels of its tr
 background seen between the legs or beside the head never counts, and neither does the D cos(pitch)
 approximation of the read-out (exact only for points at the camera's height). It is what a
 perfect range sensor gives at the points the read-out samples, the role the paper's ZED camera
-plays (Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural Networks:
-Part 2, §3). The floor-plane distance to the pedestrian's axis is traced too
+plays [Part 2 §3]. The floor-plane distance to the pedestrian's axis is traced too
 (``axis_distance_m``): it exceeds the former by the depth of the body in front of its axis
 (~0.1 m).
 """

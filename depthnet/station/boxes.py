@@ -25,8 +25,7 @@ from typing import Any
 
 from depthnet.follow.types import Detection
 
-#: nominal frame rate of the drone camera (the network's paper: Indoor Pedestrian-Following System
-#: by a Drone with Edge Computing and Neural Networks: Part 2, §1; Pan et al., MoNA Bench, Drones 2024).
+#: nominal frame rate of the drone camera [Part 2 §1; MoNA Bench]
 #: Defined here, where the boxes' timestamp tolerance needs it; `depthnet.station.sources` re-exports it.
 DEFAULT_FPS = 30.0
 

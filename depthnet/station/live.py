@@ -1,7 +1,6 @@
 """The live loop's per-frame step around the depth: detector boxes in, controller commands out.
 
-The pedestrian-following system of the network's paper (Indoor Pedestrian-Following System by
-a Drone with Edge Computing and Neural Networks: Part 2, §2.5, §3.1) runs YOLO and the depth
+The pedestrian-following system of [Part 2 §2.5, §3.1] runs YOLO and the depth
 network on the ground-control PC, reads the target's distance and bearing, and sends the P-type
 controller's commands to the drone. `depthnet.station.runner.run` calls the functions of
 this module once per frame, with ``tracking=None`` for a plain depth run:

@@ -1,8 +1,6 @@
 """Ground-station runner: depth from an exported model on a frame stream, box read-outs (torch-free).
 
-The drone streams 640x480 frames at ~30 Hz to a ground-station PC (the network's paper:
-Indoor Pedestrian-Following System by a Drone with Edge Computing and Neural Networks: Part 2,
-§1). Per frame the runner computes the depth with ONNX Runtime (`depthnet.runtime.OnnxDepthModel`)
+The drone streams 640x480 frames at ~30 Hz to a ground-station PC [Part 2 §1]. Per frame the runner computes the depth with ONNX Runtime (`depthnet.runtime.OnnxDepthModel`)
 or with PyTorch from a checkpoint (`depthnet.runtime.torch_runtime.TorchDepthModel`, e.g. in
 bf16), and for each detected box the distance read out with ``--readout`` (default the
 paper's 17-point pattern, §2.3-2.4; d_min / d_avg / d_median of Machkour et al., Monocular

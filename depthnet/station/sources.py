@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from depthnet.follow.types import Detection
+from depthnet.runtime.frames import IMAGE_EXTENSIONS, as_bgr
 from depthnet.station.boxes import DEFAULT_FPS
 from depthnet.synthetic import frame_seed, render_scene
 
@@ -43,8 +44,6 @@ __all__ = [
     "open_source",
 ]
 
-IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
-
 
 class SourceError(RuntimeError):
     """The frame source cannot be opened."""
@@ -61,30 +60,6 @@ class Frame:
     camera: dict[str, Any] | None = None  # K, pitch_down_deg (positive down), focal (synthetic source)
     capture_time: float | None = None  # time.perf_counter() when the frame was captured / decoded
     file: str | None = None  # the image file's name (folder source)
-
-
-def as_bgr(image) -> tuple[np.ndarray | None, str | None]:
-    """Normalise a decoded frame to BGR uint8 HxWx3: grey -> BGR, BGRA -> BGR, 16-bit -> 8-bit.
-    Returns (None, reason) for empty or unusable frames."""
-    if image is None:
-        return None, "unreadable"
-    if not isinstance(image, np.ndarray) or image.size == 0 or image.ndim not in (2, 3):
-        return None, "empty"
-    if image.dtype == np.uint16:
-        image = (image >> 8).astype(np.uint8)
-    elif image.dtype != np.uint8:
-        return None, f"unsupported dtype {image.dtype}"
-    if image.ndim == 2:
-        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    elif image.shape[2] == 4:
-        image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
-    elif image.shape[2] == 1:
-        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    elif image.shape[2] != 3:
-        return None, f"{image.shape[2]} channels"
-    if min(image.shape[:2]) < 2:
-        return None, "empty"
-    return np.ascontiguousarray(image), None
 
 
 class FrameSource:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from depthnet.files import write_text_atomic
 from depthnet.viz import qualitative_grid
 
 
@@ -87,12 +88,7 @@ def append_metrics_json(path: Path, record: Mapping[str, Any]) -> None:
             if not (isinstance(r, Mapping) and r.get("step") is not None and r["step"] >= step)
         ]
     records.append(dict(record))
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        f.write(json.dumps(records, indent=2))
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(records, indent=2))
 
 
 def new_window() -> dict[str, float]:

@@ -26,13 +26,11 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torch.utils.data import DataLoader
 from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
@@ -44,7 +42,6 @@ from depthnet.training.config import autocast_dtype, check_config, micro_batch_s
 from depthnet.training.logger import RunLogger, append_metrics_json, new_window
 from depthnet.training.optim import build_optimizer, build_scheduler, schedule_kwargs
 from depthnet.training.resume import (
-    TrainState,
     resolved_config,
     save_best_checkpoint,
     save_training_checkpoint,
@@ -52,12 +49,12 @@ from depthnet.training.resume import (
 )
 from depthnet.training.rundir import RunLock, check_new_run, clear_run, remove_stale_temporaries, resumes_in
 from depthnet.training.seed import (
-    EpochSeededDataset,
     capture_rng_state,
     configure_determinism,
     seed_everything,
 )
 from depthnet.training.signals import EXIT_SIGTERM, Terminated, sigterm_as_interrupt
+from depthnet.training.state import Run, TrainState
 
 log = logging.getLogger(__name__)
 
@@ -68,38 +65,6 @@ class NonFiniteLossError(RuntimeError):
 
 class NoValidDepthError(RuntimeError):
     """No sample of the first ``trainer.depth_check_batches`` batches had a valid depth pixel."""
-
-
-@dataclass
-class Run:
-    """Everything `train_one_epoch` and `validate` need (references, not a framework)."""
-
-    cfg: DictConfig
-    dist: D.DistInfo
-    model: torch.nn.Module  # maybe DDP- and/or compile-wrapped
-    net: torch.nn.Module  # the plain network
-    optimizer: torch.optim.Optimizer
-    scheduler: torch.optim.lr_scheduler.LambdaLR
-    scaler: torch.amp.GradScaler | None
-    loss_fn: torch.nn.Module
-    train_set: EpochSeededDataset
-    train_sampler: D.ResumableDistributedSampler
-    train_loader: DataLoader
-    val_loader: DataLoader | None
-    total_steps: int
-    steps_per_epoch: int
-    run_dir: Path
-    logger: RunLogger | None
-    amp_dtype: torch.dtype | None = None  # autocast dtype of trainer.precision (None: fp32)
-    consistent: bool = True  # False while parameters are being updated
-    last_saved: tuple | None = None  # counters of the last last.pt this process wrote
-    config: dict[str, Any] = field(default_factory=dict)  # resolved_config(cfg), saved in checkpoints
-    depth_checked: int = 0  # batches of this process checked for valid depth (`check_valid_depth`)
-    depth_seen: bool = False  # a valid depth pixel was seen: the check is done
-
-    @property
-    def ckpt_dir(self) -> Path:
-        return self.run_dir / "checkpoints"
 
 
 # --------------------------------------------------------------------------- setup

@@ -11,41 +11,22 @@ bit-exactly where the interrupted one stopped. A resume refuses a changed traini
 from __future__ import annotations
 
 import logging
-import os
 import shutil
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from depthnet.checkpoint import load_checkpoint, load_state_dict_checked, model_checkpoint, save_checkpoint
+from depthnet.files import write_atomic
 from depthnet.training.config import ConfigError
 from depthnet.training.logger import flatten
 from depthnet.training.seed import capture_rng_state, restore_rng_state, seed_everything
 from depthnet.training.signals import signals_deferred
-
-if TYPE_CHECKING:  # the loop imports this module
-    from depthnet.training.loop import Run
+from depthnet.training.state import Run, TrainState
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class TrainState:
-    """Counters saved in every checkpoint (with the RNG state of the last step boundary)."""
-
-    step: int = 0  # optimizer steps done (skipped non-finite steps do not count)
-    epoch: int = 0  # current epoch, 0-based
-    batches_in_epoch: int = 0  # global batches of `epoch` already consumed
-    best_metric: float | None = None
-    best_step: int | None = None
-    nonfinite_total: int = 0
-    nonfinite_in_row: int = 0
-    rng: dict[str, Any] = field(default_factory=dict)
-    validated_step: int | None = None  # step of the last completed validation
-    pending_validation: bool = False  # a validation was started at `step` and has not finished
 
 
 def resolved_config(cfg: DictConfig) -> dict[str, Any]:
@@ -290,8 +271,5 @@ def carry_best_checkpoint(resume_path: Path, ckpt_dir: Path) -> None:
     src, dst = resume_path.parent / "best.pt", ckpt_dir / "best.pt"
     if src.resolve() == dst.resolve() or dst.exists() or not src.is_file():
         return
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_name(f".{dst.name}.copy.tmp")  # the pattern of stale temporaries (rundir.TEMPORARIES)
-    shutil.copy2(src, tmp)
-    os.replace(tmp, dst)  # atomic, like every checkpoint write
+    write_atomic(dst, lambda tmp: shutil.copy2(src, tmp))  # atomic, like every checkpoint write
     log.info("resume: copied %s to %s", src, dst)

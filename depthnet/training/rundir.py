@@ -32,7 +32,7 @@ LOCK_NAME = ".train.lock"
 RUN_OUTPUTS = ("checkpoints", "tb", "metrics.json", "metrics.json.corrupt")
 #: the temporary names of the atomic writes (depthnet.checkpoint.save_checkpoint, the best.pt
 #: carried on resume, append_metrics_json): (folder under RUN, glob)
-TEMPORARIES = (("checkpoints", ".*.pt.*.tmp"), (".", ".metrics.json.tmp"))
+TEMPORARIES = (("checkpoints", ".*.pt.*.tmp"), (".", ".metrics.json.*.tmp"))  # depthnet.files.atomic_path
 #: an unreadable lock younger than this may be one being written right now
 _UNREADABLE_GRACE_S = 10.0
 
