@@ -70,8 +70,8 @@ class Command:
     configs/) it takes the composed config, and ``glue(function, cfg)``, when given, calls it
     (defaults that need the hydra run, exit codes for its errors). ``extras`` are the pip
     extras whose modules it may import, the first that provides a missing module is named.
-    ``job`` is the hydra job name (the ``<job>.log`` file, ``hydra.job.name``): the stem of the
-    script that ran the task before the console script existed.
+    ``job`` is the hydra job name (the ``<job>.log`` file, ``hydra.job.name``), the stem of the
+    task's wrapper script (``onnx_export`` for ``export/onnx_export.py``).
     """
 
     help: str

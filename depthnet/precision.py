@@ -1,7 +1,7 @@
 """One vocabulary of numeric precisions for training, PyTorch inference and exported models.
 
 Each name says once where it can be used. ``fp32`` is the reference everywhere; training
-accepts ``32`` as a synonym of ``fp32`` (Lightning's spelling, the trainer's historical value).
+accepts ``32`` as a synonym of ``fp32`` (Lightning's spelling).
 Torch-free: the dtype is named, the torch runtime maps it.
 """
 

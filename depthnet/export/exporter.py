@@ -236,7 +236,7 @@ def parity_check(
     The PyTorch side is the package's inference path, not the export wrapper:
     ``predict_depth(model, images01, resize_to_multiple=...)`` on the [0, 1] RGB batch, with
     `frame_to_tensor` for the uint8 BGR frame models (raw depth; with the correction only for
-    a model whose graph applies it, ``correction_embedded``, which exports no longer write).
+    a model whose graph applies it, ``correction_embedded``; this exporter never embeds it).
     """
     session = make_session(onnx_path, provider)
     correction = meta.correction if meta.correction_in_graph else None

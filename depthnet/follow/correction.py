@@ -33,7 +33,7 @@ def resolve_correction(model, correction, source: str | None = None) -> tuple[An
 
     Returns ``(correction or None, description)``. The model's metadata carries the
     coefficients given at export (``calibration=...``); the model itself outputs the raw
-    depth (`OnnxDepthModel.predict` undoes the in-graph correction of older exports). A
+    depth (`OnnxDepthModel.predict` undoes an in-graph correction, ``correction_embedded``). A
     --calibration equal to the model's is the same correction, applied once; a different one
     is refused (ValueError): one of the two is stale.
     """

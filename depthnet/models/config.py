@@ -21,7 +21,7 @@ from depthnet.models.mit import MIT_VARIANTS
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
-#: Fields older checkpoints carry and no network reads: dropped when a checkpoint is loaded.
+#: Checkpoint fields no network reads: dropped when a checkpoint is loaded.
 RETIRED_FIELDS = ("extra",)
 
 

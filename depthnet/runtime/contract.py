@@ -10,9 +10,9 @@ ONNX input contracts (see docs/deployment.md):
 * Output ``depth`` float32 ``(batch, 1, height, width)`` metres (batch 1 for ``frame``), at the
   input's size: the raw depth of the network. A calibration given at export is stored as
   ``correction_c_o`` / ``correction_c_s`` for the runner, which corrects the *read-out
-  distances* with it (D_c = c_o + c_s * D, the network's paper, eq. 3). Models exported by
-  earlier depthnet versions applied it to the whole map in the graph; they say so with
-  ``correction_embedded=true`` and `OnnxDepthModel.predict` undoes it (D = (D_c - c_o) / c_s).
+  distances* with it (D_c = c_o + c_s * D [Part 2 eq. 3]). A model whose graph applies it to the
+  whole map says so with ``correction_embedded=true``; `OnnxDepthModel.predict` undoes it
+  (D = (D_c - c_o) / c_s), so the read-out is corrected once for every model.
 
 With ``resize_to_multiple=true`` the graph resizes the input bilinearly to the nearest multiple
 of 32 (ties to even, = `depthnet.camera.fit_size`) and the depth back to the input size,
@@ -82,7 +82,7 @@ class DeployMetadata:
     embedded_preprocessing: bool
     resize_in_graph: bool
     size_multiple: int  # H, W must be multiples of it unless resize_in_graph
-    correction_embedded: bool  # the graph output is D_c (earlier exports only; written false now)
+    correction_embedded: bool  # the graph output is D_c (the exporter writes false: it never embeds it)
     correction_c_o: float | None  # the calibration given at export, for the read-out distances
     correction_c_s: float | None
     config_sha256: str
@@ -202,7 +202,7 @@ class DeployMetadata:
 
     @property
     def correction_in_graph(self) -> bool:
-        """True for models of earlier exports whose graph outputs the corrected map D_c."""
+        """True for a model whose graph outputs the corrected map D_c (``correction_embedded``)."""
         return bool(self.correction_embedded)
 
 

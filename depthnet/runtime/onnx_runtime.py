@@ -239,7 +239,7 @@ class OnnxDepthModel(ExportedModelSizing):
     """An exported depthnet model in ONNX Runtime, driven by its metadata.
 
     `predict(frame_bgr)` takes one OpenCV BGR uint8 HxWx3 frame of any size and returns the HxW
-    raw depth in metres: for a model of an earlier export whose graph applies the correction
+    raw depth in metres: for a model whose graph applies the correction
     (``correction_embedded=true``) it is undone, D = (D_c - c_o) / c_s, so the runner corrects
     the read-out distances once, like for every other model. Frames the model cannot take
     as they are (sides not multiples of 32 without in-graph resizing, or another size than a
@@ -344,7 +344,7 @@ class OnnxDepthModel(ExportedModelSizing):
 
     def _raw(self, depth: np.ndarray) -> np.ndarray:
         """The network's depth from the graph's output (D_c = c_o + c_s * D undone where applied)."""
-        if self.meta.correction_in_graph:  # an earlier export: the graph output is c_o + c_s * D
+        if self.meta.correction_in_graph:  # the graph output is c_o + c_s * D
             c = self.meta.correction
             depth = ((depth - np.float32(c.c_o)) / np.float32(c.c_s)).astype(np.float32, copy=False)
         return depth
