@@ -304,9 +304,9 @@ def test_missing_folder_and_files_are_named(saved, tmp_path):
         from_pretrained(tmp_path / "nowhere")
     ckpt = tmp_path / "b0.pt"
     save_checkpoint(ckpt, model_checkpoint(perturbed("depthnet_b0")))
-    with pytest.raises(ValueError, match=rf"{re.escape(str(ckpt))} is a file.*format=pretrained"):
-        from_pretrained(ckpt)
     assert from_pretrained(ckpt).config.name == "depthnet_b0"  # a checkpoint file or a folder
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        from_pretrained(tmp_path / "missing.pt")
 
     (saved / WEIGHTS_NAME).rename(saved / "pytorch_model.bin")
     with pytest.raises(

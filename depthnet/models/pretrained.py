@@ -61,7 +61,9 @@ def from_pretrained(path: str | os.PathLike, map_location: Any = "cpu") -> Depth
             that do not match the network.
     """
     path = Path(path)
-    if path.is_dir():
+    if path.is_dir() or (not path.exists() and not path.suffix):
+        # a folder, or a name without a suffix that is nothing here (a hub id?): the folder
+        # reader's message says what a saved folder holds and that nothing is downloaded
         return DepthNetwork.from_pretrained(path, map_location=map_location)
     ckpt = load_checkpoint(path, map_location=map_location)
     return network_from_checkpoint(ckpt, path).to(map_location)
