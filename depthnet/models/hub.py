@@ -147,17 +147,26 @@ def save_pretrained(
     license: str | None = None,
 ) -> Path:
     """Write `model` (a `DepthNetwork`) to `save_directory` as config.json + model.safetensors +
-    README.md; returns the folder.
+    README.md (the model card), read back bit-exact by `depthnet.from_pretrained`.
 
-    results: an evaluator ``results.json`` (path or dict): its metrics table goes into the card;
-        one evaluated with another model config is refused.
-    recipe: the resolved training config (a checkpoint's ``config`` entry) for the card's recipe.
-    training: the checkpoint's ``step``, ``epoch``, ``best_metric``, ``best_step``, ``monitor``.
-    license: the card's licence id; by default ``mit`` for a network trained from random
-        initialisation and ``other`` (the SegFormer licence, `depthnet.models.card`) otherwise.
+    Args:
+        model: the network (a `DepthNetwork`, or anything with its ``config`` and state dict).
+        save_directory: the folder; created if missing. A folder holding another library's
+            config.json is not overwritten.
+        results: an evaluator ``results.json`` (path or dict): its metrics table goes into the
+            card; one evaluated with another model config is refused.
+        recipe: the resolved training config (a checkpoint's ``config`` entry) for the card's recipe.
+        training: the checkpoint's ``step``, ``epoch``, ``best_metric``, ``best_step``, ``monitor``.
+        license: the card's licence id; by default ``mit`` for a network trained from random
+            initialisation and ``other`` (the SegFormer licence, `depthnet.models.card`) otherwise.
 
-    Weights with NaN/inf values are refused. Files are written atomically; a folder holding
-    another library's config.json is not overwritten.
+    Returns:
+        The folder.
+
+    Raises:
+        ValueError: weights with NaN/inf values, a path that is a file, a foreign folder.
+
+    Every file is written atomically (`depthnet.files.write_atomic`).
     """
 
     config: ModelConfig = model.config
