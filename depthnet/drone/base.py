@@ -21,6 +21,8 @@ that go into the run's summary (``setpoints_sent``, ...).
 
 from __future__ import annotations
 
+import logging
+import math
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -34,20 +36,67 @@ class DroneError(RuntimeError):
     """A drone link failed or refused a request; the message names the URL."""
 
 
+#: the adapters' last-guard bounds when the caller gives none (the supervisor's defaults)
+DEFAULT_MAX_SPEED = 0.5
+DEFAULT_MAX_YAW_RATE = math.radians(45.0)
+
+
+def clamp_command(cmd: VelocityCommand, max_speed: float, max_yaw_rate: float) -> VelocityCommand:
+    """``cmd`` with its speed (the norm of vx, vy, vz) scaled down to ``max_speed`` and its yaw rate
+    clipped to +-``max_yaw_rate``; the direction is kept. A non-finite component becomes 0."""
+
+    def fin(v: float) -> float:
+        return float(v) if math.isfinite(v) else 0.0
+
+    vx, vy, vz, wz = fin(cmd.vx), fin(cmd.vy), fin(cmd.vz), fin(cmd.yaw_rate)
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if speed > max_speed:
+        k = max_speed / speed
+        vx, vy, vz = vx * k, vy * k, vz * k
+    wz = max(-max_yaw_rate, min(max_yaw_rate, wz))
+    return VelocityCommand(vx, vy, vz, wz, cmd.frame, cmd.hold)
+
+
 class DroneAdapter(ABC):
-    """One vehicle behind a URL (module docstring). Subclasses set ``scheme``."""
+    """One vehicle behind a URL (module docstring). Subclasses set ``scheme``.
+
+    Options every adapter takes: ``setpoint_hz`` (the streaming rate), ``max_speed`` (m/s) and
+    ``max_yaw_rate`` (rad/s), the adapter's last guard after the supervisor's (`clamp_command`
+    on every setpoint), and ``log``, a callable taking one line of text (default: the
+    ``depthnet.drone`` logger at INFO).
+    """
 
     scheme: str = ""
     #: "map" when the vehicle reports a position (odometry), else "body"
     frame: str = "body"
 
-    def __init__(self, url: str, *, setpoint_hz: float = 20.0) -> None:
-        if not setpoint_hz > 0:
-            raise ValueError(f"setpoint_hz must be positive, got {setpoint_hz}")
+    def __init__(
+        self,
+        url: str,
+        *,
+        setpoint_hz: float = 20.0,
+        max_speed: float = DEFAULT_MAX_SPEED,
+        max_yaw_rate: float = DEFAULT_MAX_YAW_RATE,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        for name, v in (
+            ("setpoint_hz", setpoint_hz),
+            ("max_speed", max_speed),
+            ("max_yaw_rate", max_yaw_rate),
+        ):
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{url}: {name} must be a positive number, got {v!r}")
         self.url = url
         self.setpoint_hz = float(setpoint_hz)
+        self.max_speed = float(max_speed)
+        self.max_yaw_rate = float(max_yaw_rate)
+        self.log = log or logging.getLogger("depthnet.drone").info
         self.last: VelocityCommand = HOLD
         self.lock = threading.Lock()
+
+    def clamp(self, cmd: VelocityCommand) -> VelocityCommand:
+        """`clamp_command` with this adapter's bounds."""
+        return clamp_command(cmd, self.max_speed, self.max_yaw_rate)
 
     @abstractmethod
     def connect(self, timeout_s: float = 5.0) -> None: ...

@@ -1,0 +1,254 @@
+"""The MAVLink adapter against a stand-in autopilot on 127.0.0.1 (tests/fake_autopilot.py): every
+message the adapter sends is decoded by pymavlink on the vehicle's side and checked there."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import pytest
+
+pytest.importorskip("pymavlink")
+
+from fake_autopilot import BRAKE, GUIDED, PX4_LOITER, PX4_OFFBOARD, FakeAutopilot, free_port  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+
+from depthnet.drone import DroneError, open_drone  # noqa: E402
+from depthnet.follow.types import HOLD, VelocityCommand  # noqa: E402
+
+ML = mavutil.mavlink
+MODE_CHANGING = (ML.MAV_CMD_COMPONENT_ARM_DISARM, ML.MAV_CMD_DO_SET_MODE, ML.MAV_CMD_NAV_TAKEOFF)
+
+
+@pytest.fixture
+def fake(request):
+    kw = getattr(request, "param", {})
+    f = FakeAutopilot(**kw)
+    yield f
+    f.close()
+
+
+def adapter(fake, **kw):
+    lines: list[str] = []
+    drone = open_drone(fake.url, log=lines.append, **kw)
+    drone.lines = lines
+    return drone
+
+
+def wait_until(pred, timeout=3.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+def setpoints(fake, since=0.0):
+    return [(t, m) for t, m in fake.messages("SET_POSITION_TARGET_LOCAL_NED") if t >= since]
+
+
+@pytest.mark.parametrize(
+    "fake", [{"armed": True, "mode": GUIDED, "altitude": 1.5, "yaw": 0.3, "transport": "tcp"}], indirect=True
+)
+def test_streams_clamped_map_setpoints_without_arming(fake):
+    drone = adapter(fake, max_speed=0.5, max_yaw_rate=math.radians(45))
+    drone.connect(5.0)
+    try:
+        assert wait_until(lambda: drone.frame == "map")
+        tel = drone.telemetry()
+        assert tel.link_alive and tel.armed and tel.mode == "GUIDED" and tel.battery == 87
+        # NED (0, 0, -1.5), yaw 0.3 from North = ENU (0, 0, 1.5), yaw pi/2 - 0.3 from East
+        assert tel.pose == pytest.approx((0.0, 0.0, 1.5, math.pi / 2 - 0.3), abs=1e-3)
+        start = time.monotonic()
+        # 2 m/s East and 2 rad/s CCW: clamped to 0.5 m/s and 45 deg/s
+        drone.send(VelocityCommand(2.0, 0.0, 0.0, 2.0, "map"), {"mode": "TRACK"})
+        time.sleep(3.0)
+        sps = setpoints(fake, start + 0.2)
+        last = sps[-1][1]
+        assert last.coordinate_frame == ML.MAV_FRAME_LOCAL_NED and last.type_mask == 0x5C7
+        assert (last.vx, last.vy) == pytest.approx((0.0, 0.5), abs=0.02)  # East is NED y
+        assert math.sqrt(last.vx**2 + last.vy**2 + last.vz**2) <= 0.5 + 1e-6
+        assert last.yaw_rate == pytest.approx(-math.radians(45), abs=1e-4)  # CCW = negative NED
+        # the vehicle flew East: the adapter reports it as +x in the map frame
+        assert drone.telemetry().pose[0] == pytest.approx(0.5 * (time.monotonic() - start), abs=0.35)
+        # streaming rate and gaps, measured on the vehicle's side
+        times = [t for t, _ in setpoints(fake)]
+        gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
+        rate = (len(times) - 1) / (times[-1] - times[0])
+        assert 17.0 < rate < 22.0 and max(gaps) < 0.2
+        stats = drone.stats()
+        assert 18.0 < stats["setpoint_rate_hz"] < 21.0 and stats["largest_gap_s"] < 0.2
+        assert stats["max_speed_reported_m_s"] == pytest.approx(0.5, abs=0.05)
+        # a GCS heartbeat at 1 Hz, the telemetry rates asked for, nothing arming or changing modes
+        hbs = [t for t, m in fake.messages("HEARTBEAT") if m.type == ML.MAV_TYPE_GCS]
+        span = hbs[-1] - hbs[0]
+        assert len(hbs) >= 3 and 0.8 < span / (len(hbs) - 1) < 1.2
+        assert fake.rates[ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED] >= 10
+        assert fake.rates[ML.MAVLINK_MSG_ID_ATTITUDE] >= 10
+        assert not [c for c in fake.commands() if c.command in MODE_CHANGING]
+        assert not fake.messages("SET_MODE")
+        # nothing at all before the vehicle's first heartbeat
+        assert min(t for t, _ in fake.received) >= fake.first_heartbeat_at
+    finally:
+        drone.close()
+
+
+@pytest.mark.parametrize("fake", [{"armed": True, "mode": GUIDED, "altitude": 1.5}], indirect=True)
+def test_holds_the_link_up_altitude_and_holds_position(fake):
+    drone = adapter(fake)
+    drone.connect(5.0)
+    try:
+        assert wait_until(lambda: drone.frame == "map")
+        drone.send(VelocityCommand(0.2, 0.0, 0.0, 0.0, "map"))
+        time.sleep(0.3)
+        fake.pos[2] = -1.2  # a gust pushes it 0.3 m down
+        time.sleep(0.5)
+        vd = setpoints(fake)[-1][1].vz
+        assert vd < -0.1  # climbing back (NED z down) towards the 1.5 m it had at link-up
+        assert wait_until(lambda: abs(fake.pos[2] + 1.5) < 0.05, 4.0)
+        drone.send(HOLD)
+        time.sleep(0.4)
+        m = setpoints(fake)[-1][1]
+        assert m.coordinate_frame == ML.MAV_FRAME_LOCAL_NED and m.type_mask == 0x9F8
+        assert m.z == pytest.approx(-1.5, abs=0.06) and abs(m.vx) + abs(m.vy) == 0.0
+    finally:
+        drone.close()
+
+
+@pytest.mark.parametrize(
+    "fake", [{"armed": True, "mode": GUIDED, "odometry": False, "yaw": 1.0}], indirect=True
+)
+def test_body_frame_without_odometry(fake):
+    drone = adapter(fake)
+    drone.connect(5.0)
+    try:
+        time.sleep(0.5)
+        assert drone.frame == "body" and drone.telemetry().pose is None
+        drone.send(VelocityCommand(0.3, 0.2, 0.1, 0.1, "body"))  # forward, left, up, CCW
+        time.sleep(0.3)
+        m = setpoints(fake)[-1][1]
+        assert m.coordinate_frame == ML.MAV_FRAME_BODY_OFFSET_NED and m.type_mask == 0x5C7
+        assert (m.vx, m.vy, m.vz, m.yaw_rate) == pytest.approx((0.3, -0.2, -0.1, -0.1))
+        drone.send(VelocityCommand(0.3, 0.0, 0.0, 0.0, "map"))  # no yaw to rotate it by: a hold
+        time.sleep(0.3)
+        m = setpoints(fake)[-1][1]
+        assert (m.vx, m.vy, m.vz) == (0.0, 0.0, 0.0) and drone.stats()["map_without_odometry"] > 0
+    finally:
+        drone.close()
+
+
+@pytest.mark.parametrize("fake", [{"odometry_after_s": 1.0, "arm_refusals": 2}], indirect=True)
+def test_ardupilot_takeoff_retries_arming_then_lands_until_disarmed(fake):
+    drone = adapter(fake)
+    drone.connect(5.0)
+    try:
+        drone.takeoff(1.2, timeout_s=20.0)
+        assert fake.pos[2] == pytest.approx(-1.2, abs=0.15)
+        cmds = [c.command for c in fake.commands() if c.command in MODE_CHANGING]
+        assert cmds[0] == ML.MAV_CMD_DO_SET_MODE and cmds.count(ML.MAV_CMD_COMPONENT_ARM_DISARM) == 3
+        assert cmds[-1] == ML.MAV_CMD_NAV_TAKEOFF
+        assert fake.commands(ML.MAV_CMD_DO_SET_MODE)[0].param2 == GUIDED
+        assert fake.commands(ML.MAV_CMD_NAV_TAKEOFF)[0].param7 == pytest.approx(1.2)
+        assert any("PreArm: Gyros inconsistent" in line for line in drone.lines)
+        drone.send(VelocityCommand(0.0, 0.3, 0.0, 0.0, "map"))
+        time.sleep(0.5)
+        assert setpoints(fake)[-1][1].vx == pytest.approx(0.3, abs=0.02)  # North
+        drone.land(timeout_s=10.0)
+        assert not fake.armed and fake.commands(ML.MAV_CMD_NAV_LAND)
+        landed_at = fake.commands(ML.MAV_CMD_NAV_LAND)[0]
+        t_land = next(t for t, m in fake.messages("COMMAND_LONG") if m is landed_at)
+        time.sleep(0.3)
+        assert not setpoints(fake, t_land + 0.1)  # streaming stopped with the land command
+    finally:
+        drone.close()
+
+
+@pytest.mark.parametrize("fake", [{"arm_refusals": -1}], indirect=True)
+def test_arming_timeout_names_the_vehicles_reasons(fake):
+    drone = adapter(fake)
+    drone.connect(5.0)
+    try:
+        with pytest.raises(DroneError, match="PreArm: Gyros inconsistent") as e:
+            drone.takeoff(1.2, timeout_s=4.0)
+        assert fake.url in str(e.value)
+    finally:
+        drone.close()
+
+
+@pytest.mark.parametrize("fake", [{"autopilot": "px4"}], indirect=True)
+def test_px4_takeoff_in_offboard_bounded_then_hover(fake):
+    drone = adapter(fake, max_speed=0.5)
+    drone.connect(5.0)
+    try:
+        assert drone.autopilot == "px4"
+        drone.takeoff(1.0, timeout_s=15.0)
+        assert fake.custom_mode == PX4_OFFBOARD and fake.armed
+        climbs = [m.vz for _, m in setpoints(fake) if m.type_mask == 0x5C7]
+        assert min(climbs) == pytest.approx(-0.5, abs=0.01)  # climbed at max_speed, no faster
+        drone.hover()
+        assert fake.custom_mode == PX4_LOITER
+        mode = fake.commands(ML.MAV_CMD_DO_SET_MODE)[-1]
+        assert (mode.param2, mode.param3) == (4, 3)
+    finally:
+        drone.close()
+
+
+@pytest.mark.parametrize("fake", [{"armed": True, "mode": GUIDED, "altitude": 1.0}], indirect=True)
+def test_ardupilot_hover_is_brake(fake):
+    drone = adapter(fake)
+    drone.connect(5.0)
+    try:
+        drone.hover()
+        assert fake.custom_mode == BRAKE
+    finally:
+        drone.close()
+
+
+def test_silent_and_unreachable_vehicles_are_reported_with_the_url():
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    url = f"mavlink:tcp:127.0.0.1:{listener.getsockname()[1]}"
+    try:
+        drone = open_drone(url)
+        t = time.monotonic()
+        with pytest.raises(DroneError, match="no autopilot HEARTBEAT") as e:
+            drone.connect(1.5)
+        assert url in str(e.value) and time.monotonic() - t < 3.0
+    finally:
+        listener.close()
+    for url in (
+        f"mavlink:tcp:127.0.0.1:{free_port(socket.SOCK_STREAM)}",
+        f"mavlink:udpin:127.0.0.1:{free_port()}",
+    ):
+        t = time.monotonic()
+        with pytest.raises(DroneError) as e:
+            open_drone(url).connect(2.0)
+        assert url in str(e.value) and time.monotonic() - t < 4.0
+
+
+@pytest.mark.parametrize(
+    "url",
+    [
+        "mavlink:",
+        "mavlink:tcp:127.0.0.1",
+        "mavlink:tcp:127.0.0.1:99999",
+        "mavlink:14550",
+        "mavlink:udpin::14550",
+    ],
+)
+def test_malformed_urls_are_clear_errors(url):
+    with pytest.raises(ValueError, match="--drone") as e:
+        open_drone(url)
+    assert repr(url) in str(e.value)
+
+
+def test_mode_tables():
+    from depthnet.drone.mavlink_modes import custom_mode, mode_name, parse_mavlink_url
+
+    assert custom_mode("ardupilot", "GUIDED") == 4 and custom_mode("ardupilot", "BRAKE") == 17
+    assert custom_mode("px4", "OFFBOARD") == 6 << 16 and mode_name("px4", PX4_LOITER) == "AUTO.LOITER"
+    assert parse_mavlink_url("mavlink:/dev/ttyUSB0,921600") == ("/dev/ttyUSB0", 921600)
+    assert parse_mavlink_url("mavlink:udpin:0.0.0.0:14550") == ("udpin:0.0.0.0:14550", 0)
