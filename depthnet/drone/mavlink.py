@@ -135,7 +135,12 @@ class MavlinkDrone(DroneAdapter):
         self._stream_span = 0.0
         self._stream_pairs = 0
         self.largest_gap_s = 0.0
-        self.max_speed_reported = 0.0
+        self.max_speed_reported = 0.0  # armed, outside an adapter-run take-off
+        self.takeoff_max_speed = 0.0
+        self._in_takeoff = False
+        #: seconds: ekf_wait_s (takeoff to odometry), arm_s (first arming request to armed),
+        #: climb_s (armed to 90 % of the take-off altitude), land_to_disarm_s
+        self.timings: dict[str, float] = {}
 
     # ---- link -----------------------------------------------------------------------------
     def connect(self, timeout_s: float = 5.0) -> None:
@@ -249,9 +254,11 @@ class MavlinkDrone(DroneAdapter):
             with self._cond:
                 self._msgs[kind] = (now, msg)
                 if kind == "LOCAL_POSITION_NED":
-                    self.max_speed_reported = max(
-                        self.max_speed_reported, math.sqrt(msg.vx**2 + msg.vy**2 + msg.vz**2)
-                    )
+                    speed = math.sqrt(msg.vx**2 + msg.vy**2 + msg.vz**2)
+                    if self._in_takeoff:
+                        self.takeoff_max_speed = max(self.takeoff_max_speed, speed)
+                    elif self._armed:
+                        self.max_speed_reported = max(self.max_speed_reported, speed)
                     if self._alt_ref is None:
                         self._alt_ref = float(msg.z)
                 elif kind == "COMMAND_ACK":
@@ -411,6 +418,7 @@ class MavlinkDrone(DroneAdapter):
             result = self.command_long(CMD_ARM_DISARM, 1.0, wait_s=2.0)
             if self._wait(lambda: self._armed, 1.0 if result == MAV_RESULT_ACCEPTED else 0.05):
                 took = time.monotonic() - start
+                self.timings["arm_s"] = took
                 self.log(f"{self.url}: armed after {took:.1f} s ({tries} tries)")
                 return took
             reasons = self._reasons(start)
@@ -428,6 +436,13 @@ class MavlinkDrone(DroneAdapter):
         """Wait for odometry, switch to the follow mode, arm and climb to ``altitude_m`` (module
         docstring); DroneError naming the step that timed out."""
         self._require_modes("--takeoff")
+        self._in_takeoff = True
+        try:
+            self._takeoff(altitude_m, timeout_s)
+        finally:
+            self._in_takeoff = False
+
+    def _takeoff(self, altitude_m: float, timeout_s: float) -> None:
         start = time.monotonic()
         deadline = start + timeout_s
         self.log(f"{self.url}: waiting for LOCAL_POSITION_NED (the EKF's origin / position estimate)")
@@ -436,6 +451,7 @@ class MavlinkDrone(DroneAdapter):
                 f"{self.url}: no LOCAL_POSITION_NED within {timeout_s:g} s: the vehicle has no position "
                 "estimate (ArduPilot indoors needs SET_GPS_GLOBAL_ORIGIN, PX4 flow / VIO / mocap)"
             )
+        self.timings["ekf_wait_s"] = time.monotonic() - start
         ground = self._odometry(time.monotonic())[0].z
         target = ground - float(altitude_m)
         with self.lock:
@@ -445,16 +461,25 @@ class MavlinkDrone(DroneAdapter):
             self.set_mode(FOLLOW_MODE["ardupilot"])
             self.arm(deadline - time.monotonic())
             self._alt_ref = target
-            # no setpoints during ArduPilot's take-off: a velocity target would end it
+            # no setpoints during ArduCopter's take-off: a velocity target would end it (and on
+            # the ground keep it there). Its lift-off is its own: in SITL it peaks at about
+            # 1.2 m/s in the first 0.5 m whatever WPNAV_SPEED_UP or MAV_CMD_DO_CHANGE_SPEED
+            # say (docs/flying.md), reported apart as takeoff_max_speed_m_s
             self._pause_streaming()
-            if (
-                self.command_long(CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, float(altitude_m), wait_s=3.0)
-                != 0
-            ):
-                self._resume_streaming()
-                raise DroneError(
-                    f"{self.url}: MAV_CMD_NAV_TAKEOFF {altitude_m:g} m refused: {self._reasons(start)[-3:]}"
+            try:
+                if (
+                    self.command_long(CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, float(altitude_m), wait_s=3.0)
+                    != 0
+                ):
+                    raise DroneError(
+                        f"{self.url}: MAV_CMD_NAV_TAKEOFF {altitude_m:g} m refused: {self._reasons(start)[-3:]}"
+                    )
+                self._wait(
+                    lambda: self._msgs["LOCAL_POSITION_NED"][1].z <= ground - 0.9 * altitude_m,
+                    max(0.0, deadline - time.monotonic()),
                 )
+            finally:
+                self._resume_streaming()
         else:  # PX4: offboard setpoints are already streaming; climb on the altitude hold
             self._alt_ref = target
             self.arm(deadline - time.monotonic())
@@ -466,6 +491,7 @@ class MavlinkDrone(DroneAdapter):
         self._resume_streaming()
         if not ok:
             raise DroneError(f"{self.url}: take-off to {altitude_m:g} m not reached within {timeout_s:g} s")
+        self.timings["climb_s"] = time.monotonic() - start - self.timings["ekf_wait_s"] - self.timings["arm_s"]
         self.log(
             f"{self.url}: at {ground - self._msgs['LOCAL_POSITION_NED'][1].z:.2f} m, took {time.monotonic() - start:.1f} s"
         )
@@ -491,7 +517,10 @@ class MavlinkDrone(DroneAdapter):
             raise DroneError(
                 f"{self.url}: still armed {timeout_s:g} s after the land command (mode {self._mode})"
             )
-        self.log(f"{self.url}: landed and disarmed {time.monotonic() - start:.1f} s after the land command")
+        self.timings["land_to_disarm_s"] = time.monotonic() - start
+        self.log(
+            f"{self.url}: landed and disarmed {self.timings['land_to_disarm_s']:.1f} s after the land command"
+        )
 
     def hover(self) -> None:
         """Switch to the vehicle's hold mode (BRAKE / AUTO.LOITER) and stop streaming."""
@@ -535,6 +564,8 @@ class MavlinkDrone(DroneAdapter):
             "setpoint_rate_hz": self._stream_pairs / span if span > 0 else 0.0,
             "largest_gap_s": self.largest_gap_s,
             "max_speed_reported_m_s": self.max_speed_reported,
+            "takeoff_max_speed_m_s": self.takeoff_max_speed,
+            **{k: v for k, v in self.timings.items() if not k.startswith("_")},
             "heartbeats_sent": self.heartbeats_sent,
             "map_without_odometry": self.map_without_odometry,
             "autopilot": self.autopilot,
