@@ -491,7 +491,9 @@ class MavlinkDrone(DroneAdapter):
         self._resume_streaming()
         if not ok:
             raise DroneError(f"{self.url}: take-off to {altitude_m:g} m not reached within {timeout_s:g} s")
-        self.timings["climb_s"] = time.monotonic() - start - self.timings["ekf_wait_s"] - self.timings["arm_s"]
+        self.timings["climb_s"] = (
+            time.monotonic() - start - self.timings["ekf_wait_s"] - self.timings["arm_s"]
+        )
         self.log(
             f"{self.url}: at {ground - self._msgs['LOCAL_POSITION_NED'][1].z:.2f} m, took {time.monotonic() - start:.1f} s"
         )
