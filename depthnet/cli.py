@@ -56,6 +56,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "export": ("torch", "hydra", "omegaconf", "onnx", "onnxscript", "safetensors"),
     "openvino": ("openvino", "nncf"),
     "plots": ("matplotlib",),
+    "drone": ("pymavlink", "av"),
 }
 
 _PACKAGE = Path(__file__).resolve().parent
