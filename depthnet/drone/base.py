@@ -17,6 +17,10 @@ An adapter owns the link to one vehicle. The ground station (and the simulator) 
 
 ``telemetry()`` returns the latest `depthnet.follow.types.Telemetry`; ``stats()`` the counters
 that go into the run's summary (``setpoints_sent``, ...).
+
+Every adapter takes the options ``setpoint_hz``, ``max_speed`` (m/s), ``max_yaw_rate`` (rad/s) and
+``log`` (a callable taking one line); ``frame`` says which frame it flies now ("map" once the
+vehicle reports odometry). `clamp_command` is the adapters' last guard after the supervisor's.
 """
 
 from __future__ import annotations
