@@ -135,6 +135,10 @@ def test_body_frame_without_odometry(fake):
         time.sleep(0.3)
         m = setpoints(fake)[-1][1]
         assert (m.vx, m.vy, m.vz) == (0.0, 0.0, 0.0) and drone.stats()["map_without_odometry"] > 0
+        # no LOCAL_POSITION_NED arrives: asked for again every 2 s
+        time.sleep(1.6)
+        asked = [c for c in fake.commands(ML.MAV_CMD_SET_MESSAGE_INTERVAL) if c.param1 == 32]
+        assert len(asked) >= 2 and all(c.param2 == 1e5 for c in asked)
     finally:
         drone.close()
 
