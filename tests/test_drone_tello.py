@@ -193,7 +193,7 @@ def test_url_defaults_and_state_parser():
 
 def test_video_source_decodes_h264_over_udp():
     av = pytest.importorskip("av")
-    from depthnet.drone.tello_video import tello_source
+    from depthnet.station.tello_video import tello_source
 
     port = free_udp_port()
     source = tello_source(f"tello://127.0.0.1:9?video_port={port}", start_stream=False, stall_s=1.0)

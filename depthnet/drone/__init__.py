@@ -3,7 +3,7 @@
 ``depthnet ground-station --drone URL`` opens one by its URL scheme (`open_drone`):
 ``none`` (compute and record, send nothing), ``udp://HOST:PORT`` (the project's JSON datagrams),
 ``mavlink:CONNECTION`` (PX4 / ArduPilot over pymavlink) and ``tello://HOST[:PORT]`` (the Tello SDK
-text protocol; its video: `depthnet.drone.tello_video.tello_source`). docs/flying.md is the
+text protocol; its video: `depthnet.station.tello_video.tello_source`). docs/flying.md is the
 user's guide. Where to add a drone: a module here with a `DroneAdapter` subclass, registered
 with `register` under its URL scheme.
 """

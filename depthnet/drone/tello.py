@@ -346,12 +346,3 @@ class TelloDrone(DroneAdapter):
             if s is not None:
                 s.close()
         self.sock = self.state_sock = None
-
-
-def __getattr__(name: str):
-    """`TelloVideoSource` and `tello_source` live in depthnet.drone.tello_video (PyAV, cv2)."""
-    if name in ("TelloVideoSource", "tello_source"):
-        from depthnet.drone import tello_video
-
-        return getattr(tello_video, name)
-    raise AttributeError(name)

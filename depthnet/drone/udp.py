@@ -1,6 +1,6 @@
 """``udp://HOST:PORT``: the project's JSON command datagrams (``--commands`` is its alias).
 
-Each `send` is one datagram (`depthnet.station.transport.UdpCommandSender`): the controller's
+Each `send` is one datagram (`depthnet.udp.UdpCommandSender`): the controller's
 command as it was (``command``, `depthnet.follow.controller.Command.to_json`, schema in
 docs/tracking.md) with the supervised velocity setpoint added: ``vx``, ``vy``, ``vz`` (m/s),
 ``yaw_rate`` (rad/s, counter-clockwise positive), ``frame`` ("map" ENU / "body" FLU) and
@@ -24,7 +24,7 @@ class UdpDrone(DroneAdapter):
     frame = "body"
 
     def __init__(self, url: str, *, frame: str = "body", **options: Any) -> None:
-        from depthnet.station.transport import parse_url
+        from depthnet.udp import parse_url
 
         super().__init__(url, **options)
         try:
@@ -38,7 +38,7 @@ class UdpDrone(DroneAdapter):
         self.failed = 0
 
     def connect(self, timeout_s: float = 5.0) -> None:
-        from depthnet.station.transport import UdpCommandSender
+        from depthnet.udp import UdpCommandSender
 
         self.sender = UdpCommandSender(self.url)
 

@@ -13,7 +13,7 @@ this module once per frame, with ``tracking=None`` for a plain depth run:
 
 The controller (`depthnet.follow.controller.TrackingController`) knows nothing of transports; the
 command goes out as one JSON datagram (``--commands udp://HOST:PORT``,
-`depthnet.station.transport.UdpCommandSender`). Without the drone's odometry the controller
+`depthnet.udp.UdpCommandSender`). Without the drone's odometry the controller
 runs in the drone's body frame (p_d = 0, psi_d = 0 at each frame, setpoints relative to the pose
 at capture; `depthnet.follow.controller`). Schemas: docs/tracking.md.
 """

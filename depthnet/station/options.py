@@ -18,7 +18,7 @@ from depthnet.runtime.onnx_runtime import PROVIDERS
 from depthnet.station.box_stream import BoxStream, is_stream
 from depthnet.station.boxes import BoxIndex
 from depthnet.station.live import Tracking
-from depthnet.station.transport import UdpCommandSender
+from depthnet.udp import UdpCommandSender
 
 __all__ = ["add_live_arguments", "build_tracking", "close_live", "open_boxes", "parse_classes"]
 

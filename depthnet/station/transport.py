@@ -23,8 +23,8 @@ at most ``capacity`` entries per key kind, dropping the oldest. :meth:`LineReade
 blocks until a frame's line can be looked up (it came, or a line for a later frame did, or the
 reader ended), for callers that trade a bounded delay for fewer late lines.
 
-:class:`UdpCommandSender` sends one JSON object per datagram (compact, newline-terminated, so
-a :class:`LineReader` can read them too); :func:`parse_url` reads ``udp://HOST:PORT``.
+`depthnet.udp.UdpCommandSender` sends one JSON object per datagram (compact, newline-terminated,
+so a :class:`LineReader` can read them too); `depthnet.udp.parse_url` reads ``udp://HOST:PORT``.
 """
 
 from __future__ import annotations
@@ -40,37 +40,12 @@ from bisect import bisect_left, insort
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import IO, Any
-from urllib.parse import urlsplit
+
+from depthnet.udp import MAX_DATAGRAM, UdpCommandSender, parse_url, udp_socket  # noqa: F401 - re-exported
 
 log = logging.getLogger(__name__)
 
-MAX_DATAGRAM = 65507  # the largest UDP payload over IPv4
 Parser = Callable[[Any, str], "tuple[int | None, float | None, list]"]
-
-
-def parse_url(url: str) -> tuple[str, int]:
-    """``"udp://HOST:PORT"`` -> (HOST, PORT); IPv6 hosts in brackets (``udp://[::1]:5005``).
-
-    PORT 0 (an ephemeral port, for binding) is accepted; ValueError for anything else.
-    """
-    hint = f"expected udp://HOST:PORT (e.g. udp://127.0.0.1:5005), got {url!r}"
-    if not isinstance(url, str):
-        raise ValueError(hint)
-    parts = urlsplit(url)
-    try:
-        port = parts.port
-    except ValueError:
-        raise ValueError(f"{hint}: the port must be an integer in 0..65535") from None
-    if parts.scheme != "udp" or not parts.hostname or port is None:
-        raise ValueError(hint)
-    if parts.path not in ("", "/") or parts.query or parts.fragment or parts.username:
-        raise ValueError(f"{hint}: nothing may follow HOST:PORT")
-    return parts.hostname, port
-
-
-def _udp_socket(host: str, port: int) -> tuple[socket.socket, tuple]:
-    family, _, _, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
-    return socket.socket(family, socket.SOCK_DGRAM), addr
 
 
 @dataclass
@@ -121,7 +96,7 @@ class LineReader:
         self._stream: IO | None = None
         if isinstance(source, str) and source.startswith("udp://"):
             host, port = parse_url(source)
-            self._sock, addr = _udp_socket(host, port)
+            self._sock, addr = udp_socket(host, port)
             self._sock.bind(addr)
             self._sock.settimeout(poll_s)
             self.address = self._sock.getsockname()[:2]
@@ -321,47 +296,6 @@ class LineReader:
             self._sock.close()
 
     def __enter__(self) -> LineReader:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-class UdpCommandSender:
-    """One JSON datagram per command to ``udp://HOST:PORT``.
-
-    ``send`` raises ValueError for an object JSON cannot encode strictly (NaN, infinity, an
-    unknown type) or that exceeds one datagram; a network error (no route, refused) is counted
-    in ``errors`` (``last_error`` keeps it) and ``send`` returns False, so a control loop
-    survives a transient outage.
-    """
-
-    def __init__(self, url: str) -> None:
-        host, port = parse_url(url)
-        if port == 0:
-            raise ValueError(f"{url!r}: a destination needs a port other than 0")
-        self.url = url
-        self.sock, self.address = _udp_socket(host, port)
-        self.sent = self.errors = 0
-        self.last_error: OSError | None = None
-
-    def send(self, obj: dict[str, Any]) -> bool:
-        data = (json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n").encode("utf-8")
-        if len(data) > MAX_DATAGRAM:
-            raise ValueError(f"command of {len(data)} bytes exceeds one UDP datagram ({MAX_DATAGRAM})")
-        try:
-            self.sock.sendto(data, self.address)
-        except OSError as e:
-            self.errors += 1
-            self.last_error = e
-            return False
-        self.sent += 1
-        return True
-
-    def close(self) -> None:
-        self.sock.close()
-
-    def __enter__(self) -> UdpCommandSender:
         return self
 
     def __exit__(self, *exc: object) -> None:
