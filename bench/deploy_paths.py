@@ -44,6 +44,7 @@ from depthnet.inference import frame_to_tensor, network_input, predict_depth
 from depthnet.models import count_parameters
 from depthnet.runtime.frames import depth_at
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
+from depthnet.runtime.openvino_runtime import shared_core
 from depthnet.runtime.torch_runtime import TorchDepthModel
 from depthnet.station.runner import RunnerOptions
 from depthnet.station.runner import run as run_ground_station
@@ -253,8 +254,6 @@ class OpenVinoPath:
     the ground station can run it like an `OnnxDepthModel`."""
 
     def __init__(self, ov_model, hint: str, onnx_model: OnnxDepthModel, threads: int, perf_count=False):
-        import openvino as ov
-
         config = {
             "INFERENCE_PRECISION_HINT": hint,
             "INFERENCE_NUM_THREADS": int(threads),
@@ -263,7 +262,7 @@ class OpenVinoPath:
         if perf_count:
             config["PERF_COUNT"] = True
         self.ov_model, self.hint, self.threads = ov_model, hint, threads  # to compile again, profiled
-        self.compiled = ov.Core().compile_model(ov_model, "CPU", config)
+        self.compiled = shared_core().compile_model(ov_model, "CPU", config)
         self.request = self.compiled.create_infer_request()
         self.output = self.compiled.output(0)
         self.onnx = onnx_model
@@ -281,7 +280,7 @@ class OpenVinoPath:
 def read_ov_model(onnx_path: Path, network_size: tuple[int, int]):
     import openvino as ov
 
-    m = ov.Core().read_model(str(onnx_path))
+    m = shared_core().read_model(str(onnx_path))
     m.reshape({m.input(0): ov.PartialShape([1, 3, *network_size])})
     return m
 
@@ -304,8 +303,6 @@ def nncf_int8(onnx_path: Path, network_size, calib_inputs: Sequence[np.ndarray])
     gigabytes at 480x640); the quantised model is saved as OpenVINO IR next to the ONNX file."""
     import subprocess
 
-    import openvino as ov
-
     h, w = network_size
     stem = f"{onnx_path.stem}.nncf_int8_{h}x{w}"
     npy, xml = onnx_path.with_name(f"{stem}.calib.npy"), onnx_path.with_name(f"{stem}.xml")
@@ -321,7 +318,7 @@ def nncf_int8(onnx_path: Path, network_size, calib_inputs: Sequence[np.ndarray])
         raise RuntimeError(f"NNCF quantisation failed: {e.stderr.strip().splitlines()[-1:]}") from None
     finally:
         npy.unlink(missing_ok=True)
-    return ov.Core().read_model(str(xml))
+    return shared_core().read_model(str(xml))
 
 
 @dataclass

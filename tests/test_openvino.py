@@ -28,6 +28,7 @@ from depthnet.runtime.openvino_runtime import (  # noqa: E402
     OpenVinoDepthModel,
     default_cache_dir,
     openvino_parity,
+    shared_core,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,9 +66,7 @@ def test_fp32_parity_with_onnx_runtime_and_bf16_error(onnx_models, tmp_path):
                 assert got.shape == ref.shape == (H, W) and got.dtype == np.float32
                 assert float(np.max(np.abs(got - ref))) <= 1e-4
     # bf16 (needs a CPU with AMX / AVX-512-BF16): the error is measured and bounded
-    from openvino import Core
-
-    if "BF16" not in Core().get_property("CPU", "OPTIMIZATION_CAPABILITIES"):
+    if "BF16" not in shared_core().get_property("CPU", "OPTIMIZATION_CAPABILITIES"):
         pytest.skip("this CPU has no bf16 support: OpenVINO bf16 is refused (ProviderUnavailableError)")
     bf16 = OpenVinoDepthModel(plain, "bf16", size=(H, W), cache_dir=tmp_path / "c")
     assert bf16.inference_precision == "bf16" and bf16.meta.precision == "bf16"

@@ -38,7 +38,13 @@ import numpy as np
 from depthnet.export.variants import depth_error, merge_errors, sample_frames
 from depthnet.runtime.contract import DeployMetadata
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
-from depthnet.runtime.openvino_runtime import OpenVinoDepthModel, read_ov_metadata, write_ov_metadata
+from depthnet.runtime.openvino_runtime import (
+    OpenVinoDepthModel,
+    read_ov_metadata,
+    shared_core,
+    signal_stack_kept,
+    write_ov_metadata,
+)
 
 NNCF_PRECISIONS = {
     "int8_nncf": "NNCF post-training int8 (OpenVINO)",
@@ -96,7 +102,7 @@ def quantize_nncf(
         raise ValueError("NNCF quantisation needs calibration frames")
     fp32 = OpenVinoDepthModel(src, "fp32", shape="dynamic", cache=False)  # prepares inputs, gives references
     calib = nncf.Dataset([fp32.prepare(f)[0] for f in calibration_frames])
-    model = ov.Core().read_model(str(src))
+    model = shared_core().read_model(str(src))
     meta: DeployMetadata = read_ov_metadata(model, source=str(src))
     options: dict[str, Any] = {
         "subset_size": len(calibration_frames),
@@ -107,25 +113,26 @@ def quantize_nncf(
     elif model_type is not None:
         raise ValueError(f"model_type must be 'transformer' or None, got {model_type!r}")
     t0 = time.perf_counter()
-    if accuracy_frames:
-        items = [(x, fp32.run(x)) for x in (fp32.prepare(f)[0] for f in accuracy_frames)]
-        restorer = nncf.quantization.advanced_parameters.AdvancedAccuracyRestorerParameters()
-        if max_iterations is not None:
-            restorer.max_num_iterations = int(max_iterations)
-        quantized = nncf.quantize_with_accuracy_control(
-            model,
-            calib,
-            nncf.Dataset(items, lambda item: item[0]),
-            fp32_agreement,
-            max_drop=float(max_drop),
-            drop_type=nncf.DropType.ABSOLUTE,
-            advanced_accuracy_restorer_parameters=restorer,
-            **options,
-        )
-        precision = "int8_nncf_acc"
-    else:
-        quantized = nncf.quantize(model, calib, **options)
-        precision = "int8_nncf"
+    with signal_stack_kept():  # NNCF compiles each model it runs on a Core of its own
+        if accuracy_frames:
+            items = [(x, fp32.run(x)) for x in (fp32.prepare(f)[0] for f in accuracy_frames)]
+            restorer = nncf.quantization.advanced_parameters.AdvancedAccuracyRestorerParameters()
+            if max_iterations is not None:
+                restorer.max_num_iterations = int(max_iterations)
+            quantized = nncf.quantize_with_accuracy_control(
+                model,
+                calib,
+                nncf.Dataset(items, lambda item: item[0]),
+                fp32_agreement,
+                max_drop=float(max_drop),
+                drop_type=nncf.DropType.ABSOLUTE,
+                advanced_accuracy_restorer_parameters=restorer,
+                **options,
+            )
+            precision = "int8_nncf_acc"
+        else:
+            quantized = nncf.quantize(model, calib, **options)
+            precision = "int8_nncf"
     seconds = time.perf_counter() - t0
     meta.precision = precision
     write_ov_metadata(quantized, meta)

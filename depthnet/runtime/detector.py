@@ -146,10 +146,9 @@ class _OpenVinoSession:
     """The detector's ONNX file compiled by OpenVINO, called like an ORT session."""
 
     def __init__(self, path: Path, precision: str, threads: int | None) -> None:
-        from depthnet.runtime.openvino_runtime import _openvino, compile_config  # the [openvino] extra
+        from depthnet.runtime.openvino_runtime import compile_config, shared_core  # the [openvino] extra
 
-        ov = _openvino()
-        core = ov.Core()
+        core = shared_core()
         self.model = core.read_model(str(path))
         self.compiled = core.compile_model(self.model, "CPU", compile_config(precision, threads, core))
 

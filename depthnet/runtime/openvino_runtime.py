@@ -8,15 +8,23 @@ model's ``rt_info["framework"]`` and the IR writer saves that section, so one re
 Precisions are OpenVINO's ``INFERENCE_PRECISION_HINT``: ``fp32`` (``f32``, set explicitly: the
 CPU plugin's default on AMX / AVX-512-BF16 CPUs is bf16) and ``bf16``. For an int8 IR the hint
 is the precision of the layers left in floating point. The compiled blob is cached on disk
-(OpenVINO's ``CACHE_DIR``): a later start loads it instead of compiling again (reading the
-model file itself is not cached).
+(OpenVINO's ``CACHE_DIR``, given to each compile): a later start loads it instead of compiling
+again (reading the model file itself is not cached).
+
+All OpenVINO work of the package goes through one ``Core`` per process, `shared_core`, never
+released before exit: each Core loads its own CPU plugin, and the plugin's alternate signal stack
+goes stale when two of them are released in the order they were made (see `shared_core`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import sys
+import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +70,72 @@ def _openvino():
     return openvino
 
 
+_CORE = None
+_CORE_LOCK = threading.Lock()
+
+
+def shared_core():
+    """The process's one OpenVINO ``Core``: made at the first call, kept until the process exits.
+
+    OpenVINO 2026.5's CPU plugin, when a Core loads it, gives the calling thread an alternate
+    signal stack (``sigaltstack``) of its own; when the plugin goes (its Core and its last
+    compiled model released) it puts back the stack it found, but only if its own is still the
+    current one. Two Cores released in the order they were made thus leave the thread's alternate
+    stack pointing at the first plugin's unmapped memory, and as CPython installs its signal
+    handlers with ``SA_ONSTACK``, the next Ctrl-C, SIGTERM or DataLoader SIGCHLD ends the process
+    with a segmentation fault. One Core never released loads the plugin once and its stack stays
+    valid. The CPU plugin is loaded here, at once, so its stack is the first one: a Core made
+    later elsewhere (NNCF makes its own, see `signal_stack_kept`) saves this valid one and puts it
+    back. Thread-safe; a per-model setting goes in the compile config, never on this Core.
+    """
+    global _CORE
+    with _CORE_LOCK:
+        if _CORE is None:
+            core = _openvino().Core()
+            core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")  # loads the CPU plugin now
+            _CORE = core
+        return _CORE
+
+
+class _StackT(ctypes.Structure):
+    """``stack_t`` of <signal.h> (Linux): base, flags, size."""
+
+    _fields_ = [("ss_sp", ctypes.c_void_p), ("ss_flags", ctypes.c_int), ("ss_size", ctypes.c_size_t)]
+
+
+_SS_ONSTACK = 1
+_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+
+
+def _sigaltstack(new: _StackT | None = None) -> _StackT | None:
+    """The calling thread's alternate signal stack (after installing `new`, if given); None
+    where there is no ``sigaltstack`` to call (not Linux)."""
+    if _LIBC is None:
+        return None
+    old = _StackT()
+    if _LIBC.sigaltstack(ctypes.byref(new) if new is not None else None, ctypes.byref(old)) != 0:
+        raise OSError(ctypes.get_errno(), "sigaltstack failed")
+    return old
+
+
+@contextlib.contextmanager
+def signal_stack_kept() -> Iterator[None]:
+    """The calling thread's alternate signal stack as it was before the block, put back after it
+    if the block changed it. For code that makes OpenVINO Cores of its own (NNCF's engines,
+    one Core per calibration or validation model, released in any order): what was current
+    before the block is still valid after it, whereas what those Cores leave may be freed (see
+    `shared_core`). A Core still alive after the block finds another stack current when it goes
+    and leaves it in place. Nothing is done off Linux or while a signal handler runs on it."""
+    before = _sigaltstack()
+    try:
+        yield
+    finally:
+        after = _sigaltstack()
+        if before is not None and after is not None and not after.ss_flags & _SS_ONSTACK:
+            if bytes(after) != bytes(before):
+                _sigaltstack(before)
+
+
 def default_cache_dir(path: str | Path) -> Path:
     """``model.onnx`` -> ``model.openvino_cache/`` next to it (the compiled blobs, one per shape/precision)."""
     path = Path(path)
@@ -92,7 +166,7 @@ def compile_config(precision: str = "fp32", threads: int | None = None, core=Non
     if precision not in OV_PRECISIONS:
         raise ValueError(f"OpenVINO precision must be one of {sorted(OV_PRECISIONS)}, got {precision!r}")
     if precision == "bf16":
-        core = core or _openvino().Core()
+        core = core or shared_core()
         caps = core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
         if "BF16" not in caps:
             raise ProviderUnavailableError(
@@ -145,7 +219,7 @@ class OpenVinoDepthModel(ExportedModelSizing):
         if shape not in SHAPES:
             raise ValueError(f"shape must be one of {SHAPES}, got {shape!r}")
         self.path, self.precision, self.shape, self.device = path, precision, shape, device
-        self._core = ov.Core()
+        self._core = shared_core()
         self._config = compile_config(precision, threads, self._core)
         try:
             self._model = self._core.read_model(str(path))
@@ -189,8 +263,7 @@ class OpenVinoDepthModel(ExportedModelSizing):
         except OSError as e:  # e.g. a model on a read-only mount: run, only without the cache
             warnings.warn(f"OpenVINO model cache disabled: cannot create {sub}: {e}", stacklevel=3)
             return None
-        self._core.set_property({"CACHE_DIR": str(sub)})
-        return sub
+        return sub  # given to each compile: the Core is shared by every model of the process
 
     def _compile(self, size: tuple[int, int] | None = None) -> None:
         """Compile for a static (H, W) network size, or for the dynamic graph (None)."""
@@ -199,7 +272,8 @@ class OpenVinoDepthModel(ExportedModelSizing):
             self._model.reshape([h, w, 3] if self.meta.embedded_preprocessing else [1, 3, h, w])
             self.static_size = (int(h), int(w))
         t0 = time.perf_counter()
-        self.compiled = self._core.compile_model(self._model, self.device, self._config)
+        config = dict(self._config, **({"CACHE_DIR": str(self.cache_dir)} if self.cache_dir else {}))
+        self.compiled = self._core.compile_model(self._model, self.device, config)
         self.compile_s = time.perf_counter() - t0
         self.request = self.compiled.create_infer_request()
         self.loaded_from_cache = bool(self.compiled.get_property("LOADED_FROM_CACHE"))
