@@ -1,21 +1,14 @@
 #!/usr/bin/env bash
-# The README's test command (after scripts/install.sh): the whole suite on CPU, slow tests included.
-# The suite runs as three pytest processes (test files a-c, d-l, m-z), so that the thread pools and
-# native libraries one group loads (ONNX Runtime, OpenVINO, h5py, DataLoader workers) never share a
-# process with the rest. With arguments, one pytest run of exactly those arguments.
-# Exit status: the first non-zero status of a group (pytest's 5, "no tests collected", included).
+# The README's test command (after scripts/install.sh): the whole suite on CPU, slow tests included,
+# as one pytest process. With arguments, one pytest run of exactly those arguments.
+# One process is safe because the package keeps one OpenVINO Core per process
+# (depthnet.runtime.openvino_runtime.shared_core; tests/test_signals_openvino.py covers the signal
+# stack). Splitting the suite (`scripts/test.sh tests/test_[a-l]*.py` and the rest) is a choice
+# for speed only. Exit status: pytest's (5, "no tests collected", included: it is not 0).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 if [ "$#" -gt 0 ]; then
   exec "$PY" -m pytest -q "$@"
 fi
-status=0
-for group in "a-c" "d-l" "m-z"; do
-  echo "== tests/test_[$group]*.py =="
-  # shellcheck disable=SC2086  # the glob is meant to expand
-  "$PY" -m pytest -q --durations=10 tests/test_[$group]*.py
-  rc=$?
-  if [ "$rc" -ne 0 ] && [ "$status" -eq 0 ]; then status=$rc; fi
-done
-exit "$status"
+exec "$PY" -m pytest -q --durations=10 tests

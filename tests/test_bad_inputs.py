@@ -11,6 +11,7 @@ to a pass (and the strict mark to a failure) when that change lands.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
@@ -18,7 +19,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -362,17 +363,33 @@ def test_bad_input(case: Case, inputs: Inputs, request, tmp_path):
 # ----------------------------------------------------------------------------- signals
 
 
-def _train_until_a_checkpoint(run: Path, cwd: Path) -> subprocess.Popen:
-    """A long training that writes last.pt every step; returns once the first one is there."""
+@contextlib.contextmanager
+def _sigint_for_children(disposition) -> Iterator[None]:
+    """Children started in the block inherit SIGINT as `disposition` whatever this process
+    inherited: ``signal.SIG_IGN`` stays ignored through exec (a background job of a
+    non-interactive shell, a runner that ignores SIGINT); a handler, here Python's
+    ``default_int_handler``, is reset to the default action by exec, so the child's Python
+    installs its KeyboardInterrupt (a program run from an interactive shell)."""
+    previous = signal.signal(signal.SIGINT, disposition)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _train_until_a_checkpoint(run: Path, cwd: Path, sigint=signal.default_int_handler) -> subprocess.Popen:
+    """A long training that writes last.pt every step; returns once the first one is there.
+    `sigint`: the SIGINT disposition the training inherits (see `_sigint_for_children`)."""
     args = [*TRAIN, "trainer.max_steps=500", "trainer.ckpt_every_steps=1", f"hydra.run.dir={run}"]
-    proc = subprocess.Popen(
-        command(["train", *args]),
-        cwd=cwd,
-        env=_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    with _sigint_for_children(sigint):
+        proc = subprocess.Popen(
+            command(["train", *args]),
+            cwd=cwd,
+            env=_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
     deadline = time.monotonic() + 300
     while not (run / "checkpoints" / "last.pt").is_file():
         assert proc.poll() is None, proc.communicate()[1][-3000:]
@@ -407,6 +424,22 @@ def test_signal_during_training_keeps_the_last_completed_step(sig, rc, tmp_path)
     ckpt = torch.load(run / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)
     assert ckpt["step"] >= 1
     assert not [p.name for p in (run / "checkpoints").iterdir() if p.name.endswith(".tmp")]
+
+
+@pytest.mark.slow
+def test_training_started_with_sigint_ignored_keeps_ignoring_it(tmp_path):
+    """A training started with SIGINT ignored (``cmd &`` in a script, a runner) honours it, as
+    every POSIX program and Python itself do: the terminal's Ctrl-C meant for the foreground does
+    not stop it; SIGTERM still does, after saving last.pt (exit 143)."""
+    run = tmp_path / "run"
+    proc = _train_until_a_checkpoint(run, tmp_path, sigint=signal.SIG_IGN)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(3)
+    assert proc.poll() is None, f"exit status {proc.returncode} after an ignored SIGINT"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 143, f"exit status {proc.returncode}:\n{err[-3000:]}"
+    assert torch.load(run / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)["step"] >= 1
 
 
 # ----------------------------------------------------------------------------- evaluation and a run
