@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 import depthnet
-from depthnet.errors import ModelInputError
+from depthnet.errors import InputError, ModelInputError
 from depthnet.precision import get_precision
 from depthnet.runtime.frames import depth_at
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
@@ -41,7 +41,7 @@ __all__ = ["COLORS", "IMAGE_EXTENSIONS", "DepthEstimator", "ImageError", "load",
 COLORS = ("bgr", "rgb")
 
 
-class ImageError(ValueError):
+class ImageError(InputError, ValueError):
     """An input that is not a readable image (missing or corrupt file, wrong array)."""
 
 

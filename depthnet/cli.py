@@ -46,7 +46,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from depthnet import __version__
+from depthnet import __version__, hydra_checks
+from depthnet.errors import error_line
 from depthnet.training import rundir
 
 #: pip extra -> the top-level modules it provides (pyproject.toml's optional-dependencies;
@@ -98,11 +99,10 @@ class MissingExtra(Exception):
 
 
 def _train(train: Callable[..., Any], cfg: Any) -> None:
-    """Exit 2 on a bad config or a refused run dir; hydra files staged in `STAGED_SUBDIR` (see
-    `precheck`) replace ``.hydra/``'s once the run has started, and are dropped if it never does."""
+    """Hydra files staged in `STAGED_SUBDIR` (see `precheck`) replace ``.hydra/``'s once the run
+    has started, and are dropped if it never does (a bad config, a refused run dir: the error
+    boundary, `run`, reports them)."""
     from hydra.core.hydra_config import HydraConfig
-
-    from depthnet.training.config import ConfigError
 
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
@@ -118,9 +118,6 @@ def _train(train: Callable[..., Any], cfg: Any) -> None:
 
     try:
         train(cfg, on_start=promote)
-    except (ConfigError, rundir.RunDirError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
     finally:
         if staged is not None and staged.is_dir():
             shutil.rmtree(staged, ignore_errors=True)
@@ -139,28 +136,17 @@ def _evaluate(evaluate: Callable[[Any], Any], cfg: Any) -> None:
 
 def _export(run_export: Callable[[Any], Any], cfg: Any) -> None:
     """Exit 1 when the parity check fails, 3 when the exporter or onnx.checker fails (no model
-    is written), 2 on a bad checkpoint, config, input or provider."""
-    from omegaconf.errors import MissingMandatoryValue
-
-    from depthnet.errors import ExportError, ModelInputError, ParityError, ProviderUnavailableError
+    is written); a bad checkpoint, config, input or provider is the error boundary's exit 2."""
+    from depthnet.errors import ExportError, ParityError
 
     try:
         run_export(cfg)
-    except MissingMandatoryValue as e:
-        print(
-            f"error: {e.full_key} is required, e.g. depthnet export ckpt_path=CKPT output=model.onnx",
-            file=sys.stderr,
-        )
-        raise SystemExit(2) from None
     except ParityError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(error_line("depthnet export", e), file=sys.stderr)
         raise SystemExit(1) from None
     except ExportError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(error_line("depthnet export", e), file=sys.stderr)
         raise SystemExit(3) from None
-    except (FileNotFoundError, ValueError, ModelInputError, ProviderUnavailableError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
 
 
 def _prepare_nyu(argv: Sequence[str] | None = None) -> int:
@@ -192,23 +178,20 @@ def _prepare_nyu(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
 
-    from depthnet.data.io import DataError
+    if args.border < 0:
+        p.error(f"argument --border: must be >= 0, got {args.border}")
     from depthnet.data.prepare import prepare_nyu
 
-    try:
-        summary = prepare_nyu(
-            args.labeled,
-            args.splits,
-            args.out,
-            depth=args.depth,
-            rgb_ext=args.rgb,
-            border=args.border,
-            overwrite=args.overwrite,
-            progress=not args.quiet,
-        )
-    except DataError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    summary = prepare_nyu(  # a DataError (a bad file, an unwritable --out) is the boundary's exit 2
+        args.labeled,
+        args.splits,
+        args.out,
+        depth=args.depth,
+        rgb_ext=args.rgb,
+        border=args.border,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+    )
     print(
         f"NYU official split in {summary['out']}: {summary['train']} train + {summary['test']} test pairs "
         f"({summary['written']} written, {summary['skipped']} already there)"
@@ -353,7 +336,9 @@ def hydra_usage(name: str) -> str:
 #: where a training's hydra files wait until the run has started (`precheck`, `_train`)
 STAGED_SUBDIR = ".hydra.pending"
 #: hydra options after which no task runs (or hydra.run.dir is not the run folder)
-_NO_RUN_OPTIONS = ("-h", "--help", "--hydra-help", "-c", "--cfg", "-i", "--info", "-sc", "--shell-completion")
+_NO_RUN_OPTIONS = hydra_checks.NO_RUN_OPTIONS
+#: when this process started its command (which files of a run folder this run wrote)
+_STARTED = 0.0
 _SWEEP_OPTIONS = ("-m", "--multirun")
 
 
@@ -396,11 +381,11 @@ def precheck(name: str, argv: list[str]) -> tuple[str | None, list[str]]:
     return None, [f"hydra.output_subdir={STAGED_SUBDIR if rank0 else 'null'}"]
 
 
-def _run_hydra(name: str, argv: list[str]) -> int:
+def _run_hydra(name: str, argv: list[str], debug: bool = False) -> int:
     cmd = COMMANDS[name]
     error, extra = precheck(name, argv)
     if error is not None:
-        print(f"error: {error}", file=sys.stderr)
+        print(error_line(f"depthnet {name}", error), file=sys.stderr)
         return 2
     argv = [*argv, *extra]
     wants_help = any(a in ("-h", "--help") for a in argv)
@@ -412,9 +397,18 @@ def _run_hydra(name: str, argv: list[str]) -> int:
         import hydra
 
         function = None if wants_help else _load(cmd.target)  # before hydra makes a run folder
+        if not wants_help:  # unknown keys and groups, a required key left out: before any file
+            error = hydra_checks.compose_check(config_dir(), cmd.config, cmd.job or name, cmd.example, argv)
+            if error is not None:
+                print(error_line(f"depthnet {name}", error), file=sys.stderr)
+                return 2
 
     def task(cfg: Any) -> None:
-        # hydra reports an exception of the task as a failed job (exit 1): SystemExit passes
+        # hydra reports an exception of the task as a failed job (exit 1) with a short traceback:
+        # the boundary reports it here instead, and SystemExit passes through hydra
+        from hydra.core.hydra_config import HydraConfig
+
+        run_dir = Path(HydraConfig.get().runtime.output_dir)
         try:
             with _extras_guard(name):
                 if cmd.glue is not None:
@@ -424,6 +418,11 @@ def _run_hydra(name: str, argv: list[str]) -> int:
         except MissingExtra as exc:
             print(exc, file=sys.stderr)
             raise SystemExit(2) from None
+        except Exception as exc:
+            status = report(name, exc, debug)
+            if status == 2 and hydra_checks.hydra_files(run_dir, cmd.job or name, _STARTED):
+                shutil.rmtree(run_dir, ignore_errors=True)  # a refused run leaves no folder behind
+            raise SystemExit(status) from None
 
     task.__module__ = cmd.job or name  # hydra names the job after it: python train.py gave "train"
     hydra_main = hydra.main(version_base="1.3", config_path=str(config_dir()), config_name=cmd.config)(task)
@@ -436,15 +435,44 @@ def _run_hydra(name: str, argv: list[str]) -> int:
     return 0
 
 
-def run(name: str, argv: Sequence[str] | None = None) -> int:
+def report(name: str, exc: BaseException, debug: bool = False) -> int:
+    """The error boundary of every subcommand: bad input (`depthnet.errors.user_message`) is one
+    line ``depthnet NAME: error: MESSAGE``, exit status 2; anything else is a bug: its
+    traceback and a line saying so, exit status 1. With ``--debug`` both show the traceback."""
+    import traceback
+
+    from depthnet.errors import user_message
+
+    message = user_message(exc)
+    if debug or message is None:
+        traceback.print_exception(type(exc), exc, exc.__traceback__, file=sys.stderr)
+    if message is not None:
+        print(error_line(f"depthnet {name}", message), file=sys.stderr)
+        return 2
+    print(
+        f"depthnet {name}: internal error ({type(exc).__name__}): this is a bug in depthnet, not in the "
+        "input; please report it with the command line and the traceback above",
+        file=sys.stderr,
+    )
+    return 1
+
+
+def run(name: str, argv: Sequence[str] | None = None, debug: bool = False) -> int:
     """Run subcommand `name` with `argv` (default: sys.argv[1:]) and give its exit status
-    (hydra and argparse may also raise SystemExit). A missing optional dependency prints which
-    extra to install and gives 2."""
+    (hydra and argparse may also raise SystemExit), inside the error boundary (`report`):
+    bad input exits 2 with one line naming it, ``--debug`` (anywhere in `argv`) shows the
+    traceback. A missing optional dependency prints which extra to install and gives 2."""
+    global _STARTED
+    import time
+
+    _STARTED = time.time()
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = debug or "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     cmd = COMMANDS[name]
     try:
         if cmd.config is not None:
-            return _run_hydra(name, argv)
+            return _run_hydra(name, argv, debug)
         with _extras_guard(name):
             return int(_load(cmd.target)(argv) or 0)
     except MissingExtra as exc:
@@ -453,6 +481,8 @@ def run(name: str, argv: Sequence[str] | None = None) -> int:
             return 0
         print(exc, file=sys.stderr)
         return 2
+    except Exception as exc:
+        return report(name, exc, debug)
 
 
 def train_main(argv: Sequence[str] | None = None) -> int:
@@ -488,6 +518,7 @@ def overview() -> str:
         *(f"  {name:<{width}}{cmd.help}" for name, cmd in COMMANDS.items()),
         "",
         "depthnet COMMAND --help describes one command; hydra commands take key=value overrides.",
+        "depthnet [--debug] COMMAND ... [--debug]: show the traceback of an error too.",
     ]
     return "\n".join(lines)
 
@@ -495,6 +526,8 @@ def overview() -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """The console script ``depthnet``."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = bool(argv) and argv[0] == "--debug"
+    argv = argv[1:] if debug else argv
     if not argv:
         print(overview(), file=sys.stderr)
         return 2
@@ -510,7 +543,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         print(f"depthnet: unknown command {name!r}{hint}; commands: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
-    return run(name, rest)
+    return run(name, rest, debug)
 
 
 if __name__ == "__main__":

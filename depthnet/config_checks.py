@@ -13,8 +13,10 @@ import os
 from pathlib import Path
 from typing import Any
 
+from depthnet.errors import InputError
 
-class ConfigError(ValueError):
+
+class ConfigError(InputError, ValueError):
     """An invalid config value; the message names the key and the value."""
 
 

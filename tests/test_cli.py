@@ -121,9 +121,12 @@ def test_hydra_cfg_job_passes_through_without_a_run_folder(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
-def test_bad_override_is_hydras_error(tmp_path):
+def test_bad_override_is_one_line_naming_it(tmp_path):
     out = depthnet("train", "experiment=no_such_experiment", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
-    assert out.returncode == 1 and "no_such_experiment" in out.stderr
+    assert out.returncode == 2 and "depthnet train: error: experiment=no_such_experiment" in out.stderr
+    assert (
+        "quickstart" in out.stderr and "HYDRA_FULL_ERROR" not in out.stderr and not (tmp_path / "r").exists()
+    )
     assert not (tmp_path / "r" / "checkpoints").exists()
 
 

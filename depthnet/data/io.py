@@ -21,11 +21,12 @@ import numpy as np
 import torch
 
 from depthnet.camera import depth_to_mm_uint16
+from depthnet.errors import InputError
 
 cv2.setNumThreads(0)  # DataLoader workers provide the parallelism; keep OpenCV single-threaded
 
 
-class DataError(RuntimeError):
+class DataError(InputError, RuntimeError):
     """A data file is missing, unreadable or inconsistent. The message names the file(s)."""
 
 

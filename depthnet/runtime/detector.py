@@ -37,6 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from depthnet.errors import InputError
 from depthnet.follow.types import Detection
 
 DEFAULT_SIDE = 640  # a dynamic input side (ultralytics' default image size)
@@ -58,7 +59,7 @@ COCO_NAMES = (
 LAYOUTS = ("v5", "v8")
 
 
-class DetectorError(ValueError):
+class DetectorError(InputError, ValueError):
     """The detector model cannot be used (Darknet files, unknown output shape, bad input)."""
 
 

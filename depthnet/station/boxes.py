@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from depthnet.errors import InputError
 from depthnet.follow.types import Detection
 
 #: nominal frame rate of the drone camera (the network's paper: Indoor Pedestrian-Following System
@@ -39,7 +40,7 @@ FORMS = (
 )
 
 
-class BoxesFileError(ValueError):
+class BoxesFileError(InputError, ValueError):
     """A line of the boxes file is not valid (the message names file and line)."""
 
 

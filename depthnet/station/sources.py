@@ -25,6 +25,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from depthnet.errors import InputError
 from depthnet.follow.types import Detection
 from depthnet.station.boxes import DEFAULT_FPS
 from depthnet.synthetic import frame_seed, render_scene
@@ -46,7 +47,7 @@ __all__ = [
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 
 
-class SourceError(RuntimeError):
+class SourceError(InputError, RuntimeError):
     """The frame source cannot be opened."""
 
 

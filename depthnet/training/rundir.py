@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from depthnet.errors import InputError
+
 log = logging.getLogger(__name__)
 
 LOCK_NAME = ".train.lock"
@@ -37,7 +39,7 @@ TEMPORARIES = (("checkpoints", ".*.pt.*.tmp"), (".", ".metrics.json.tmp"))
 _UNREADABLE_GRACE_S = 10.0
 
 
-class RunDirError(ValueError):
+class RunDirError(InputError, ValueError):
     """The run directory holds another run: refused before anything is written."""
 
 
