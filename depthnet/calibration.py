@@ -56,6 +56,7 @@ import yaml
 
 from depthnet import plots
 from depthnet.config_checks import ConfigError, output_path
+from depthnet.errors import error_line
 from depthnet.logs import logging_to
 
 log = logging.getLogger("depthnet.calibration")  # also when run as __main__ (python -m)
@@ -149,6 +150,10 @@ class LinearCorrection:
             doc = yaml.safe_load(path.read_text())
         except yaml.YAMLError as exc:
             raise ValueError(f"{path}: not valid YAML ({exc})") from exc
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot read the calibration file ({exc.strerror or exc})") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"{path}: not a calibration YAML (not UTF-8 text)") from None
         if not isinstance(doc, dict):
             raise ValueError(f"{path}: expected a mapping with fields c_o and c_s, got {type(doc).__name__}")
         values = {}
@@ -428,8 +433,11 @@ def read_pairs_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(predicted), np.asarray(measured)
 
 
+PROG = "depthnet calibrate"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="depthnet calibrate", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     fit = sub.add_parser("fit", help="fit c_o, c_s from a csv of predicted,measured pairs (metres)")
     fit.add_argument("--pairs", required=True, help="csv with header 'predicted,measured'")
@@ -447,7 +455,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             output_path(args.out, "--out")
             output_path(Path(args.out).with_suffix(".log"), "--out (its log)")
     except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(error_line(PROG, exc), file=sys.stderr)
         return 2
     log_file = Path(args.out).with_suffix(".log") if args.out else None
     existed = log_file is not None and log_file.exists()
@@ -475,7 +483,7 @@ def _run(args: argparse.Namespace) -> int:
             warnings.simplefilter("ignore", DepthOrderingWarning)  # the report says it
             result = fit_linear_correction(predicted, measured, robust=args.robust, fitted_on=str(args.pairs))
     except ValueError as exc:
-        log.error("error: %s", exc)
+        log.error("%s", error_line(PROG, exc))
         return 2
     log.info("%s", result.report())
     if args.out:
@@ -486,7 +494,7 @@ def _run(args: argparse.Namespace) -> int:
         try:
             written = plots.save_figure(plots.calibration_figure(result), args.plot)
         except plots.PlotsUnavailableError as exc:
-            log.error("--plot: %s", exc)
+            log.error("%s", error_line(PROG, f"--plot: {exc}"))
             return 2
         log.info("wrote %s", ", ".join(map(str, written)))
     return 0
@@ -497,7 +505,7 @@ def _write(write, path) -> bool:
     try:
         write()
     except OSError as exc:
-        log.error("error: cannot write %s: %s", path, exc.strerror or exc)
+        log.error("%s", error_line(PROG, f"cannot write {path}: {exc.strerror or exc}"))
         return False
     return True
 

@@ -125,8 +125,13 @@ def check_finite_weights(state_dict: Mapping[str, Any], source: str = "state dic
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a depthnet checkpoint with ``weights_only=True``; clear errors for wrong files."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder, not a checkpoint file (e.g. RUN/checkpoints/best.pt)")
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
+    size = path.stat().st_size
+    if size == 0:
+        raise ValueError(f"cannot read checkpoint {path}: the file is empty (0 bytes)")
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # truncated file, pickle with arbitrary objects, not a torch file ...
@@ -136,7 +141,15 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
                 "--model MODEL.onnx); exporting and evaluating take the checkpoint it came from "
                 "(RUN/checkpoints/best.pt)"
             ) from e
-        raise ValueError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from e
+        if "weights_only" in str(e):  # a whole pickle with objects beyond tensors: say which
+            first = str(e).strip().splitlines()[0]
+            raise ValueError(f"cannot read checkpoint {path}: {first}") from e
+        # torch's own message (a zip directory not found, pop from empty list, an invalid load
+        # key) says nothing a user can act on: the file is not a whole torch.save file
+        raise ValueError(
+            f"cannot read checkpoint {path} ({size} bytes): truncated, corrupt or not a PyTorch checkpoint "
+            f"(torch.load: {type(e).__name__}); copy it again or use another checkpoint of the run"
+        ) from e
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise ValueError(
             f"{path} is not a depthnet checkpoint (no 'format': {FORMAT!r} entry). "

@@ -39,9 +39,16 @@ FILE_ONLY = {"console": False}
 
 
 class _ConsoleFormatter(logging.Formatter):
+    """Warnings and errors start with ``warning:`` / ``error:``, once: a message that already
+    says so (``error: ...``, ``depthnet SUB: error: ...``) is shown as it is."""
+
     def format(self, record: logging.LogRecord) -> str:
         msg = super().format(record)
-        return msg if record.levelno < logging.WARNING else f"{record.levelname.lower()}: {msg}"
+        if record.levelno < logging.WARNING:
+            return msg
+        level = record.levelname.lower()
+        first = msg.split("\n", 1)[0].lower()
+        return msg if first.startswith(f"{level}:") or f": {level}: " in first else f"{level}: {msg}"
 
 
 class ConsoleHandler(logging.Handler):

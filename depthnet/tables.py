@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from depthnet.camera import MAX_DEPTH, MIN_DEPTH
+from depthnet.errors import error_line
 
 # (key, header, format); params are shown in millions.
 COLUMNS = (
@@ -378,7 +379,7 @@ def load_results(path: str | Path) -> dict:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m depthnet.tables",
+        prog="depthnet tables",
         description="Build one comparison table from several results.json files.",
     )
     parser.add_argument("results", nargs="+", help="results.json files written by the evaluator")
@@ -394,7 +395,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         rows = [load_results(p) for p in args.results]
     except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(error_line("depthnet tables", exc), file=sys.stderr)
         return 2
     table = write_tables(rows, args.out, include_published=args.published)
     print(to_markdown(table))

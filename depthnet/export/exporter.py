@@ -118,8 +118,8 @@ def export_onnx(
 
     if exporter not in EXPORTERS:
         raise ValueError(f"exporter must be one of {EXPORTERS}, got {exporter!r}")
-    if int(opset) < MIN_OPSET:
-        raise ValueError(f"opset must be >= {MIN_OPSET} (LayerNormalization), got {opset}")
+    if isinstance(opset, bool) or not isinstance(opset, int) or opset < MIN_OPSET:
+        raise ValueError(f"opset must be an integer >= {MIN_OPSET} (LayerNormalization), got {opset!r}")
     h, w = (int(v) for v in example_size)
     if h % SIZE_MULTIPLE or w % SIZE_MULTIPLE:
         raise ValueError(f"example_size must be multiples of {SIZE_MULTIPLE}, got {h}x{w}")

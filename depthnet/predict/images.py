@@ -18,13 +18,15 @@ where the OpenCV build has no H.264 encoder) and, with
 ``--max-depth M``: colour range 0..M, and deeper pixels are invalid in the PNG and the point
 cloud (the ``.npy`` keeps the network's depth). Unreadable inputs are skipped and listed; the
 exit status is 0 when at least one input was processed, 1 when none could be, 2 for bad
-arguments. Torch-free with an ONNX model.
+arguments (every option is checked, and an ``--input`` matching no file refused, before any
+file is written). Torch-free with an ONNX model.
 """
 
 from __future__ import annotations
 
 import argparse
 import glob
+import math
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -37,7 +39,7 @@ from tqdm import tqdm
 
 from depthnet.api import IMAGE_EXTENSIONS, ImageError, load, read_image
 from depthnet.camera import depth_to_mm_uint16
-from depthnet.errors import ModelInputError, ProviderUnavailableError
+from depthnet.errors import ModelInputError, ProviderUnavailableError, error_line
 from depthnet.predict.pointcloud import backproject, camera_matrix, write_ply
 from depthnet.station.sources import as_bgr
 from depthnet.viz import COLORMAPS, colorize_depth, open_video_writer
@@ -50,6 +52,7 @@ SUFFIXES = {"png16": ".depth.png", "npy": ".depth.npy", "color": ".color.png", "
 _MAGIC = set("*?[")
 
 EXIT_OK, EXIT_NOTHING, EXIT_USAGE = 0, 1, 2
+PROG = "depthnet predict"
 
 
 # ----------------------------------------------------------------------------- colour bar
@@ -265,31 +268,63 @@ def _video_path(stem: Path) -> Path:
 
 
 # ----------------------------------------------------------------------------- the CLI
-def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+def _intrinsics(text: str) -> tuple[float, float, float, float]:
+    """``fx,fy,cx,cy``: four finite numbers, the focal lengths > 0 (pixels)."""
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
+        values = ()
+    if len(values) != 4 or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(
-            f"{what}: expected {n} comma-separated numbers, got {text!r}"
-        ) from None
-    if len(values) != n:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers, got {text!r}")
-    return values
+            f"expected fx,fy,cx,cy: 4 comma-separated finite numbers, got {text!r}"
+        )
+    if not (values[0] > 0 and values[1] > 0):
+        raise argparse.ArgumentTypeError(f"the focal lengths fx, fy must be > 0 pixels, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _hfov(text: str) -> float:
+    """A horizontal field of view in degrees, 0 < hfov < 180."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of degrees, got {text!r}") from None
+    if not 0 < value < 180:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"must be in (0, 180) degrees, got {text}")
+    return value
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _max_side(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 32:
+        raise argparse.ArgumentTypeError(f"must be >= 32 pixels, got {value}")
+    return value
 
 
 def _formats(text: str) -> tuple[str, ...]:
     names = tuple(dict.fromkeys(t.strip() for t in text.split(",") if t.strip()))
     unknown = [n for n in names if n not in FORMATS]
     if unknown or not names:
-        raise argparse.ArgumentTypeError(
-            f"--format: unknown {unknown or text!r}; choose from {','.join(FORMATS)}"
-        )
+        raise argparse.ArgumentTypeError(f"unknown {unknown or text!r}; choose from {','.join(FORMATS)}")
     return names
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="depthnet predict",
+        prog=PROG,
         description="Metric depth for images, folders, globs and videos: 16-bit PNG, .npy, colour map, point cloud.",
     )
     p.add_argument("--model", required=True, help="exported .onnx, depthnet checkpoint or saved model folder")
@@ -303,13 +338,15 @@ def build_parser() -> argparse.ArgumentParser:
     cam = p.add_mutually_exclusive_group()
     cam.add_argument(
         "--intrinsics",
-        type=lambda s: _floats(s, 4, "--intrinsics"),
+        type=_intrinsics,
         help="fx,fy,cx,cy in pixels of the input",
     )
     cam.add_argument(
-        "--hfov", type=float, help="horizontal field of view in degrees (centred principal point)"
+        "--hfov", type=_hfov, help="horizontal field of view in degrees (centred principal point)"
     )
-    p.add_argument("--max-depth", type=float, help="colour range 0..M m; deeper pixels invalid in png16/ply")
+    p.add_argument(
+        "--max-depth", type=_positive, help="colour range 0..M m; deeper pixels invalid in png16/ply"
+    )
     p.add_argument("--cmap", default="magma", choices=sorted(COLORMAPS))
     p.add_argument("--video-frames", action="store_true", help="also write the per-frame files of videos")
     p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N | tensorrt (ONNX)")
@@ -325,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="fp32 | bf16 (PyTorch, OpenVINO); an exported variant for ONNX Runtime",
     )
     p.add_argument("--flip-tta", action="store_true", help="average with the mirrored image's prediction")
-    p.add_argument("--max-side", type=int, help="shrink inputs whose longer side exceeds this first")
+    p.add_argument("--max-side", type=_max_side, help="shrink inputs whose longer side exceeds this first")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -341,22 +378,17 @@ def _check_writable(out: Path) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.max_depth is not None and not args.max_depth > 0:
-        print("depthnet predict: --max-depth must be > 0", file=sys.stderr)
-        return EXIT_USAGE
-    if args.max_side is not None and args.max_side < 32:
-        print("depthnet predict: --max-side must be >= 32", file=sys.stderr)
+    parser = build_parser()
+    args = parser.parse_args(argv)  # every option is checked here (argparse: exit 2)
+    items, missing = expand_inputs(args.input)
+    if not items:  # before the output folder is made
+        print(error_line(PROG, "--input: no input files: " + "; ".join(missing)), file=sys.stderr)
         return EXIT_USAGE
     problem = _check_writable(args.out)
     if problem is not None:  # before the model is loaded and any work is done
-        print(f"depthnet predict: {problem}", file=sys.stderr)
+        print(error_line(PROG, problem), file=sys.stderr)
         return EXIT_USAGE
-    items, missing = expand_inputs(args.input)
     report = Report(skipped=list(missing))
-    if not items:
-        print("depthnet predict: no input files: " + "; ".join(missing), file=sys.stderr)
-        return EXIT_NOTHING
     try:
         est = load(
             args.model,
@@ -367,7 +399,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             backend=args.backend,
         )
     except (OSError, ValueError, ModelInputError, ProviderUnavailableError) as e:
-        print(f"depthnet predict: cannot load --model {args.model}: {e}", file=sys.stderr)
+        print(error_line(PROG, f"cannot load --model {args.model}: {e}"), file=sys.stderr)
         return EXIT_USAGE
     writer = Writer(
         formats=args.format,

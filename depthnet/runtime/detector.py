@@ -212,22 +212,36 @@ class YoloDetector:
         if backend not in DETECTOR_BACKENDS:
             raise DetectorError(f"backend must be one of {DETECTOR_BACKENDS}, got {backend!r}")
         self.backend = backend
-        if backend == "openvino":
-            self.session = _OpenVinoSession(path, precision, threads)
-            self.providers = [f"OpenVINO CPU {precision}"]
-            in_name, in_shape, in_type, out_shape = self.session.signature()
-        else:
-            self.session = _ort_session(path, providers, threads)
-            self.providers = self.session.get_providers()
-            inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
-            in_name, in_shape, in_type, out_shape = inp.name, inp.shape, inp.type, out.shape
-        if len(in_shape) != 4:
+        try:
+            if backend == "openvino":
+                self.session = _OpenVinoSession(path, precision, threads)
+                self.providers = [f"OpenVINO CPU {precision}"]
+                in_name, in_shape, in_type, out_shape = self.session.signature()
+            else:
+                self.session = _ort_session(path, providers, threads)
+                self.providers = self.session.get_providers()
+                inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
+                in_name, in_shape, in_type, out_shape = inp.name, inp.shape, inp.type, out.shape
+        except DetectorError:
+            raise
+        except Exception as e:  # not a model file (garbage, truncated, another format)
+            reason = (str(e).strip().splitlines() or [type(e).__name__])[-1]
+            raise DetectorError(f"{path}: cannot load as a YOLO {backend} model ({reason})") from None
+        if len(in_shape) != 4 or (isinstance(in_shape[1], int) and in_shape[1] != 3):
             raise DetectorError(f"{path}: input {in_name!r} has shape {in_shape}, expected (1, 3, H, W)")
+        if len(out_shape) != 3:  # e.g. a depth model (1, 1, H, W) given as the detector
+            raise DetectorError(
+                f"{path}: output shape {tuple(out_shape)} is not a YOLO output: expected (1, N, 5 + C) (YOLOv5) "
+                "or (1, 4 + C, N) (YOLOv8)"
+            )
         self.input_name = in_name
         self.input_dtype = np.float16 if in_type == "tensor(float16)" else np.float32
         self.size = tuple(s if isinstance(s, int) and s > 0 else DEFAULT_SIDE for s in in_shape[2:])
         static = all(isinstance(s, int) for s in out_shape)
-        self.layout = layout if layout is not None else (output_layout(out_shape)[0] if static else None)
+        try:
+            self.layout = layout if layout is not None else (output_layout(out_shape)[0] if static else None)
+        except DetectorError as e:
+            raise DetectorError(f"{path}: {e}") from None
 
     def preprocess(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, float, tuple[float, float]]:
         """(the (1, 3, H, W) input tensor, scale r, (left, top) pad) of a BGR frame."""

@@ -47,6 +47,8 @@ def sim_config(cfg: Any) -> SimConfig:
     """The `SimConfig` of a composed simulate config: the ``sim`` node plus the top-level
     ``seed``, ``timing``, ``readout`` and ``controller`` (null controller keys: the preset's)."""
     controller = {k: v for k, v in (_plain(cfg.controller) or {}).items() if v is not None}
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int):
+        raise ValueError(f"seed must be an integer, got {cfg.seed!r}")
     return SimConfig.from_dict(
         _plain(cfg.sim),
         seed=int(cfg.seed),
@@ -81,6 +83,9 @@ def detector_for(cfg: Any):
     from depthnet.runtime.detector import YoloDetector
 
     classes = _plain(cfg.detector_classes)
+    conf = cfg.detector_conf
+    if isinstance(conf, bool) or not isinstance(conf, (int, float)) or not 0 <= conf <= 1:
+        raise ValueError(f"detector_conf must be a number in [0, 1], got {conf!r}")
     return YoloDetector(
         cfg.detector,
         conf=float(cfg.detector_conf),

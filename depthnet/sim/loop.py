@@ -123,8 +123,22 @@ class SimConfig:
             raise ValueError(f"timing must be one of {TIMINGS}, got {self.timing!r}")
         if self.readout not in BOX_METHODS:
             raise ValueError(f"readout must be one of {BOX_METHODS}, got {self.readout!r}")
-        if not (self.duration_s > 0 and self.control_period_s > 0):
-            raise ValueError("duration_s and control_period_s must be positive")
+        for key in ("duration_s", "control_period_s", "physics_dt_s", "focal_px"):
+            value = getattr(self, key)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or value <= 0
+            ):
+                raise ValueError(f"sim.{key} must be a finite number > 0, got {value!r}")
+        size = self.image_size
+        if (
+            not isinstance(size, (list, tuple))
+            or len(size) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 32 for v in size)
+        ):
+            raise ValueError(f"sim.image_size must be [H, W], integers >= 32, got {size!r}")
         self.image_size = tuple(int(v) for v in self.image_size)
         for key, cls in self._NESTED.items():
             value = getattr(self, key)

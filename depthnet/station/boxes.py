@@ -90,6 +90,10 @@ def parse_detection(obj: Any, where: str, notes: BoxNotes | None = None) -> Dete
             notes.swapped += 1
     score = obj.get("score")
     score = None if score is None else _number(score, "score", where)
+    if score is not None and not 0 <= score <= 1:
+        raise BoxesFileError(
+            f"{where}: score must be in [0, 1] (a detector's confidence), got {obj['score']!r}"
+        )
     label = obj.get("label")
     if notes is not None:
         notes.ignore(set(obj) - set(DETECTION_KEYS), where)
@@ -179,6 +183,11 @@ class BoxIndex:
                 timed.append((_number(obj["timestamp"], "timestamp", where), dets))
             else:
                 raise BoxesFileError(f"{where}: needs a 'frame' (int) or 'timestamp' (seconds) key")
+        if not text.strip():
+            raise BoxesFileError(
+                f"{path}: empty boxes file (no lines); a frame without detections is a line "
+                '{"frame": N, "boxes": []}'
+            )
         timed.sort(key=lambda t: t[0])
         for t, dets in timed:
             if index.times and index.times[-1] == t:

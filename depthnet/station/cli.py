@@ -1,10 +1,10 @@
 """Ground-station runner: depth + box distances from an exported ONNX model on a frame stream.
 
-    python export/ground_station.py --model model.onnx --source SRC [--boxes boxes.jsonl]
+    depthnet ground-station --model model.onnx --source SRC [--boxes boxes.jsonl]
         [--calibration calib.yaml] [--pitch DEG] [--mount-offset DEG] [--focal PX]
         [--readout {17pt,d_min,d_avg,d_median}] [--camera-height M] [--out out.jsonl]
         [--video out.mp4] [--max-frames N] [--log FILE]
-    python export/ground_station.py --model RUN/checkpoints/best.pt --precision bf16 --source SRC ...
+    depthnet ground-station --model RUN/checkpoints/best.pt --precision bf16 --source SRC ...
 
 ``--model`` may also be a depthnet checkpoint, run by PyTorch through the same inference path
 (``--precision bf16``: the fastest reduced-precision path on CPUs with AMX, docs/deployment.md).
@@ -45,6 +45,7 @@ from depthnet.errors import (
     OutputPathError,
     OutputWriteError,
     ProviderUnavailableError,
+    error_line,
 )
 from depthnet.files import check_output_path
 from depthnet.logs import LogWriter, logging_to
@@ -58,13 +59,25 @@ from depthnet.station.video import probe_video_writer
 
 log = logging.getLogger(__name__)
 
+PROG = "depthnet ground-station"
+
 
 def parse_size(text: str) -> tuple[int, int]:
     try:
         h, w = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected HxW, e.g. 480x640, got {text!r}") from None
+    if h < 32 or w < 32:
+        raise argparse.ArgumentTypeError(f"height and width must be >= 32, got {text!r}")
     return h, w
+
+
+def _angle(text: str) -> float:
+    """An angle in degrees in [-90, 90] (a camera pitch)."""
+    value = finite(text)
+    if not -90 <= value <= 90:
+        raise argparse.ArgumentTypeError(f"must be in [-90, 90] degrees, got {text}")
+    return value
 
 
 def _number_type(minimum: float, strict: bool, integer: bool = False):
@@ -94,7 +107,7 @@ non_negative_int = _number_type(0, strict=False, integer=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python export/ground_station.py", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument(
         "--model",
         required=True,
@@ -136,14 +149,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--pitch",
-        type=finite,
+        type=_angle,
         default=None,
         help="camera pitch in degrees below the horizon, positive = looking down "
         "(default 0; synthetic: the rendered camera's)",
     )
     p.add_argument(
         "--mount-offset",
-        type=finite,
+        type=_angle,
         default=0.0,
         help="camera mounting offset angle in degrees, added to the pitch",
     )
@@ -268,7 +281,7 @@ def _write_summary(summary, path: str) -> bool:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps(summary.to_dict(), indent=2))
     except OSError as e:
-        print(f"error: --summary {path}: writing failed ({e.strerror or e})", file=sys.stderr)
+        print(error_line(PROG, f"--summary {path}: writing failed ({e.strerror or e})"), file=sys.stderr)
         return False
     return True
 
@@ -281,10 +294,14 @@ def main(argv=None) -> int:
         if log_file is not None:
             check_output_path(log_file, "--log")
     except OutputPathError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(error_line(PROG, e), file=sys.stderr)
         return 2
+    existed = log_file is not None and Path(log_file).exists()
     with logging_to(log_file, stream=sys.stderr):  # stdout may carry the JSON lines
-        return _run(args)
+        rc = _run(args)
+    if rc == 2 and log_file is not None and not existed:  # refused before the first frame: no file left
+        Path(log_file).unlink(missing_ok=True)
+    return rc
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -349,7 +366,7 @@ def _run(args: argparse.Namespace) -> int:
         close_live(boxes, tracking)
         _close_out(out, args.out)
     except OutputWriteError as e:  # the run went, an output did not reach its file
-        print(f"error: {e}", file=sys.stderr)
+        print(error_line(PROG, e), file=sys.stderr)
         return 1
     except (
         FileNotFoundError,
@@ -360,7 +377,7 @@ def _run(args: argparse.Namespace) -> int:
         ValueError,
         OSError,
     ) as e:
-        log.error("%s", e)
+        log.error("%s", error_line(PROG, e))
         return 2
     log.info("%s", summary.text())
     complete = _write_summary(summary, args.summary) if args.summary else True

@@ -151,7 +151,10 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
         )
         controller = TrackingController(config)
         if args.commands is not None:
-            commands = UdpCommandSender(args.commands)
+            try:
+                commands = UdpCommandSender(args.commands)
+            except (OSError, ValueError) as e:
+                raise ValueError(f"--commands {args.commands}: {e}") from e
     labels = frozenset(args.track_label) if args.track_label else None
     return Tracking(detector=detector, controller=controller, commands=commands, track_labels=labels)
 

@@ -64,6 +64,10 @@ class Frame:
     file: str | None = None  # the image file's name (folder source)
 
 
+#: the smallest height and width of a frame (`as_bgr`)
+MIN_FRAME_SIDE = 2
+
+
 def as_bgr(image) -> tuple[np.ndarray | None, str | None]:
     """Normalise a decoded frame to BGR uint8 HxWx3: grey -> BGR, BGRA -> BGR, 16-bit -> 8-bit.
     Returns (None, reason) for empty or unusable frames."""
@@ -83,8 +87,9 @@ def as_bgr(image) -> tuple[np.ndarray | None, str | None]:
         image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     elif image.shape[2] != 3:
         return None, f"{image.shape[2]} channels"
-    if min(image.shape[:2]) < 2:
-        return None, "empty"
+    if min(image.shape[:2]) < MIN_FRAME_SIDE:
+        h, w = image.shape[:2]
+        return None, f"{h}x{w} pixels, smaller than the minimum {MIN_FRAME_SIDE}x{MIN_FRAME_SIDE}"
     return np.ascontiguousarray(image), None
 
 

@@ -69,7 +69,12 @@ def parse_url(url: str) -> tuple[str, int]:
 
 
 def _udp_socket(host: str, port: int) -> tuple[socket.socket, tuple]:
-    family, _, _, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    try:
+        family, _, _, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    except socket.gaierror as e:  # an unknown host name
+        raise ValueError(
+            f"udp://{host}:{port}: cannot resolve the host {host!r} ({e.strerror or e})"
+        ) from None
     return socket.socket(family, socket.SOCK_DGRAM), addr
 
 
