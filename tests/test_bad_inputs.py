@@ -156,6 +156,17 @@ class Inputs:
         (d / "boxes_unknown_key.jsonl").write_text(
             '{"frame": 0, "detections": [{"x1": 10, "y1": 10, "x2": 40, "y2": 50}]}\n'
         )
+        box = '{"frame": 0, "boxes": [{"x1": 10, "y1": 10, "x2": 40, "y2": 50, "label": "person", "score": %s}]}\n'
+        (d / "boxes_score_neg.jsonl").write_text(box % "0.5" + box.replace('"frame": 0', '"frame": 1') % "-3")
+        (d / "boxes_score_7.jsonl").write_text(box % "7")
+        (d / "boxes_empty.jsonl").write_text("")
+        (d / "garbage.onnx").write_bytes(b"not an onnx model\n" * 8)  # a --detector that is no model
+        (d / "text.pt").write_text("not a checkpoint\n")
+        (d / "empty.pt").write_bytes(b"")
+        (d / "imgs").mkdir()
+        cv2.imwrite(str(d / "imgs" / "a.png"), pairs[0][0][:, :, ::-1])
+        cv2.imwrite(str(d / "tiny.png"), pairs[0][0][:1, :1])
+        (d / "results_bad.json").write_text("{not json")
 
 
 @pytest.fixture(scope="module")
@@ -206,6 +217,24 @@ def _gs(i: Inputs, *extra: str, model: Path | None = None) -> list[str]:
             "--synthetic-size", f"{H}x{W}", "--max-frames", "2", *extra]  # fmt: skip
 
 
+def _predict(i: Inputs, out: Path, *extra: str, inputs: str = "imgs") -> list[str]:
+    return [
+        "predict",
+        "--model",
+        str(i.onnx),
+        "--input",
+        str(i.dir / inputs),
+        "--out",
+        str(out),
+        "--quiet",
+        *extra,
+    ]
+
+
+def _sim(out: Path, *extra: str) -> list[str]:
+    return ["simulate", "figures=false", "sim.duration_s=0.5", f"hydra.run.dir={out}", *extra]
+
+
 def _eval_folder(i: Inputs, out: Path, root: str, *extra: str) -> list[str]:
     return ["evaluate", f"ckpt_path={i.ckpt}", "data=folder", f"data.root={i.dir / root}",
             "data.test_list=test.txt", "eval.figures=false", f"hydra.run.dir={out}", *extra]  # fmt: skip
@@ -216,7 +245,7 @@ CASES = [
     # -- corrupt, truncated or foreign files
     Case("corrupt", "evaluate-truncated-checkpoint",
          lambda i, o: ["evaluate", f"ckpt_path={i.dir / 'truncated.pt'}", *EVAL_SYNTH, f"hydra.run.dir={o}"],
-         1, ("{in}/truncated.pt",), ("{in}/truncated.pt",), ("{out}/results.json",)),
+         2, ("{in}/truncated.pt", "truncated"), ("{in}/truncated.pt",), ("{out}/results.json", "{out}")),
     Case("corrupt", "export-onnx-given-as-checkpoint",
          lambda i, o: ["export", f"ckpt_path={i.onnx}", f"output={o / 'm.onnx'}"],
          2, ("{in}/b0.onnx", "ONNX"), ("{in}/b0.onnx",), ("{out}/m.onnx",)),
@@ -238,20 +267,20 @@ CASES = [
          2, ("{in}/splits.mat", "MATLAB v5"), ("{in}/splits.mat",)),
     Case("corrupt", "evaluate-truncated-depth-png",
          lambda i, o: _eval_folder(i, o, "folder_trunc"),
-         1, ("{in}/folder_trunc/depth/f1.png", "test.txt line 2"), ("{in}/folder_trunc",), ("{out}/results.json",)),
+         2, ("{in}/folder_trunc/depth/f1.png", "test.txt line 2"), ("{in}/folder_trunc",), ("{out}/results.json",)),
     # -- wrong encodings
     Case("encoding", "evaluate-8bit-depth-with-mm-scale",
          lambda i, o: _eval_folder(i, o, "folder_u8"),
-         1, ("{in}/folder_u8/depth/f0.png", "data.depth_scale=0.001"), ("{in}/folder_u8",), ("{out}/results.json",)),
+         2, ("{in}/folder_u8/depth/f0.png", "data.depth_scale=0.001"), ("{in}/folder_u8",), ("{out}/results.json",)),
     Case("encoding", "evaluate-utf16-list",
          lambda i, o: _eval_folder(i, o, "folder", "data.test_list=utf16.txt"),
-         1, ("{in}/folder/utf16.txt", "UTF-8"), ("{in}/folder",), ("{out}/results.json",)),
+         2, ("{in}/folder/utf16.txt", "UTF-8"), ("{in}/folder",), ("{out}/results.json",)),
     Case("encoding", "evaluate-list-negative-focal",
          lambda i, o: _eval_folder(i, o, "folder", "data.test_list=negative_focal.txt"),
-         1, ("{in}/folder/negative_focal.txt line 2", "focal"), ("{in}/folder",), ("{out}/results.json",)),
+         2, ("{in}/folder/negative_focal.txt line 2", "focal"), ("{in}/folder",), ("{out}/results.json",)),
     Case("encoding", "evaluate-list-extra-columns",
          lambda i, o: _eval_folder(i, o, "folder", "data.test_list=extra_columns.txt"),
-         1, ("{in}/folder/extra_columns.txt line 1", "3 columns at most"), ("{in}/folder",)),
+         2, ("{in}/folder/extra_columns.txt line 1", "3 columns at most"), ("{in}/folder",)),
     Case("encoding", "calibrate-utf16-pairs",
          lambda i, o: ["calibrate", "fit", "--pairs", str(i.dir / "utf16.csv"), "--out", str(o / "c.yaml")],
          2, ("{in}/utf16.csv", "UTF-8"), ("{in}/utf16.csv",), ("{out}/c.yaml",)),
@@ -271,15 +300,15 @@ CASES = [
     Case("option", "evaluate-min-depth-above-max-depth",
          lambda i, o: ["evaluate", f"ckpt_path={i.ckpt}", *EVAL_SYNTH, "eval.min_depth=5", "eval.max_depth=1",
                        f"hydra.run.dir={o}"],
-         1, ("eval.min_depth", "eval.max_depth"), (), ("{out}/results.json",)),
+         2, ("eval.min_depth", "eval.max_depth"), (), ("{out}/results.json",)),
     Case("option", "evaluate-data-min-depth-above-max-depth",
          lambda i, o: ["evaluate", f"ckpt_path={i.ckpt}", *EVAL_SYNTH, "data.min_depth=5", "data.max_depth=1",
                        f"hydra.run.dir={o}"],
-         1, ("data.min_depth=5",), (), ("{out}/results.json",)),
+         2, ("data.min_depth=5",), (), ("{out}/results.json",)),
     Case("option", "evaluate-unknown-sensitivity-scenario",
          lambda i, o: ["evaluate", f"ckpt_path={i.ckpt}", *EVAL_SYNTH, "eval.sensitivity=true",
                        "eval.sensitivity_scenarios=[fog]", f"hydra.run.dir={o}"],
-         1, ("eval.sensitivity_scenarios", "fog"), (), ("{out}/results.json", "{out}/per_image.csv")),
+         2, ("eval.sensitivity_scenarios", "fog"), (), ("{out}/results.json", "{out}/per_image.csv")),
     Case("option", "calibrate-pairs-of-1e200-m",
          lambda i, o: ["calibrate", "fit", "--pairs", str(i.dir / "huge.csv"), "--out", str(i.dir / "calib.yaml")],
          2, ("{in}/huge.csv:2",), ("{in}/huge.csv", "{in}/calib.yaml")),
@@ -313,7 +342,102 @@ CASES = [
     Case("output", "evaluate-out-dir-inside-a-file",
          lambda i, o: ["evaluate", f"ckpt_path={i.ckpt}", *EVAL_SYNTH, f"eval.out_dir={i.dir / 'a_file' / 'e'}",
                        f"hydra.run.dir={o}"],
-         1, ("{in}/a_file/e",), ("{in}/a_file",)),
+         2, ("{in}/a_file/e",), ("{in}/a_file",)),
+    # -- found by trying as a new user would (docs/bad_inputs.md, "Tried as a new user")
+    Case("tried", "predict-hfov-negative-ply",
+         lambda i, o: _predict(i, o, "--hfov", "-10", "--format", "png16,ply"),
+         2, ("--hfov", "-10", "(0, 180)"), (), ("{out}",)),
+    Case("tried", "predict-hfov-180", lambda i, o: _predict(i, o, "--hfov", "180"), 2, ("--hfov", "180"), (), ("{out}",)),
+    Case("tried", "predict-intrinsics-negative-focal",
+         lambda i, o: _predict(i, o, "--intrinsics", "-500,500,48,32", "--format", "ply"),
+         2, ("--intrinsics", "focal"), (), ("{out}",)),
+    Case("tried", "predict-intrinsics-inf", lambda i, o: _predict(i, o, "--intrinsics", "inf,500,48,32"),
+         2, ("--intrinsics", "finite"), (), ("{out}",)),
+    Case("tried", "predict-max-depth-nan", lambda i, o: _predict(i, o, "--max-depth", "nan"),
+         2, ("--max-depth",), (), ("{out}",)),
+    Case("tried", "predict-no-input-file", lambda i, o: _predict(i, o, inputs="nothing"),
+         2, ("--input", "{in}/nothing"), (), ("{out}",)),
+    Case("tried", "predict-truncated-checkpoint",
+         lambda i, o: ["predict", "--model", str(i.dir / "truncated.pt"), "--input", str(i.dir / "imgs"), "--out", str(o)],
+         2, ("--model", "{in}/truncated.pt"), ("{in}/truncated.pt",)),
+    Case("tried", "ground-station-garbage-detector",
+         lambda i, o: _gs(i, "--detector", str(i.dir / "garbage.onnx"), "--out", str(o / "d.jsonl")),
+         2, ("{in}/garbage.onnx",), (), ("{out}/d.jsonl", "{out}/d.log")),
+    Case("tried", "ground-station-depth-model-as-detector",
+         lambda i, o: _gs(i, "--detector", str(i.onnx), "--out", str(o / "d.jsonl")),
+         2, ("{in}/b0.onnx", "YOLO"), (), ("{out}/d.jsonl",)),
+    Case("tried", "ground-station-commands-unknown-host",
+         lambda i, o: _gs(i, "--control", "--commands", "udp://nohost.invalid:9", "--out", str(o / "d.jsonl")),
+         2, ("--commands udp://nohost.invalid:9", "nohost.invalid"), (), ("{out}/d.jsonl", "{out}/d.log")),
+    Case("tried", "ground-station-negative-score",
+         lambda i, o: _gs(i, "--boxes", str(i.dir / "boxes_score_neg.jsonl"), "--out", str(o / "d.jsonl")),
+         2, ("{in}/boxes_score_neg.jsonl:2", "score", "-3"), (), ("{out}/d.jsonl",)),
+    Case("tried", "ground-station-score-above-1",
+         lambda i, o: _gs(i, "--boxes", str(i.dir / "boxes_score_7.jsonl"), "--out", str(o / "d.jsonl")),
+         2, ("{in}/boxes_score_7.jsonl:1", "score"), (), ("{out}/d.jsonl",)),
+    Case("tried", "ground-station-empty-boxes-file",
+         lambda i, o: _gs(i, "--boxes", str(i.dir / "boxes_empty.jsonl"), "--out", str(o / "d.jsonl")),
+         2, ("{in}/boxes_empty.jsonl", "empty"), (), ("{out}/d.jsonl",)),
+    Case("tried", "ground-station-text-as-checkpoint",
+         lambda i, o: _gs(i, "--out", str(o / "d.jsonl"), model=i.dir / "text.pt"),
+         2, ("{in}/text.pt", "not a PyTorch checkpoint"), (), ("{out}/d.jsonl",)),
+    Case("tried", "ground-station-empty-checkpoint",
+         lambda i, o: _gs(i, "--out", str(o / "d.jsonl"), model=i.dir / "empty.pt"),
+         2, ("{in}/empty.pt", "empty"), (), ("{out}/d.jsonl",)),
+    Case("tried", "ground-station-missing-calibration",
+         lambda i, o: _gs(i, "--calibration", str(i.dir / "nope.yaml"), "--out", str(o / "d.jsonl")),
+         2, ("{in}/nope.yaml",), (), ("{out}/d.jsonl",)),
+    Case("tried", "ground-station-pitch-200",
+         lambda i, o: _gs(i, "--pitch", "200", "--out", str(o / "d.jsonl")), 2, ("--pitch", "200"), (), ("{out}/d.jsonl",)),
+    Case("tried", "ground-station-synthetic-size-0x0",
+         lambda i, o: _gs(i, "--synthetic-size", "0x0", "--out", str(o / "d.jsonl")),
+         2, ("--synthetic-size", "0x0"), (), ("{out}/d.jsonl",)),
+    Case("tried", "calibrate-missing-pairs",
+         lambda i, o: ["calibrate", "fit", "--pairs", str(i.dir / "nope.csv"), "--out", str(o / "c.yaml")],
+         2, ("{in}/nope.csv",), (), ("{out}/c.yaml", "{out}/c.log")),
+    Case("tried", "tables-garbage-results",
+         lambda i, o: ["tables", str(i.dir / "results_bad.json"), "--out", str(o)], 2, ("{in}/results_bad.json",), (), ("{out}",)),
+    Case("tried", "prepare-nyu-negative-border",
+         lambda i, o: ["prepare-nyu", "--labeled", str(i.dir / "labeled.mat"), "--splits", str(i.dir / "splits.mat"),
+                       "--out", str(o / "nyu"), "--border", "-5", "--quiet"],
+         2, ("--border", "-5"), (), ("{out}/nyu",)),
+    Case("tried", "evaluate-missing-checkpoint",
+         lambda i, o: ["evaluate", f"ckpt_path={i.dir / 'nope.pt'}", *EVAL_SYNTH, f"hydra.run.dir={o}"],
+         2, ("ckpt_path", "{in}/nope.pt"), (), ("{out}",)),
+    Case("tried", "evaluate-text-as-checkpoint",
+         lambda i, o: ["evaluate", f"ckpt_path={i.dir / 'text.pt'}", *EVAL_SYNTH, f"hydra.run.dir={o}"],
+         2, ("{in}/text.pt",), (), ("{out}",)),
+    Case("tried", "evaluate-checkpoint-left-out",
+         lambda i, o: ["evaluate", *EVAL_SYNTH, f"hydra.run.dir={o}"], 2, ("ckpt_path is required",), (), ("{out}",)),
+    Case("tried", "evaluate-unknown-key", lambda i, o: ["evaluate", f"ckpt_path={i.ckpt}", "foo=1", f"hydra.run.dir={o}"],
+         2, ("foo=1", "+foo=1"), (), ("{out}",)),
+    Case("tried", "evaluate-bad-override-syntax",
+         lambda i, o: ["evaluate", f"ckpt_path={i.ckpt}", "eval.batch_size=[1", f"hydra.run.dir={o}"],
+         2, ("eval.batch_size=[1",), (), ("{out}",)),
+    Case("tried", "train-missing-data-root",
+         lambda i, o: ["train", *TRAIN, "data=folder", f"data.root={i.dir / 'nowhere'}", f"hydra.run.dir={o}"],
+         2, ("{in}/nowhere",), (), ("{out}",)),
+    Case("tried", "train-unknown-experiment",
+         lambda i, o: ["train", "experiment=nonexistent", f"hydra.run.dir={o}"],
+         2, ("experiment=nonexistent", "quickstart"), (), ("{out}",)),
+    Case("tried", "export-opset-not-a-number",
+         lambda i, o: ["export", f"ckpt_path={i.ckpt}", f"output={o / 'm.onnx'}", "opset=abc", "parity.enabled=false"],
+         2, ("opset", "abc"), (), ("{out}/m.onnx",)),
+    Case("tried", "export-missing-checkpoint",
+         lambda i, o: ["export", f"ckpt_path={i.dir / 'nope.pt'}", f"output={o / 'm.onnx'}"],
+         2, ("{in}/nope.pt",), (), ("{out}/m.onnx",)),
+    Case("tried", "simulate-unknown-key", lambda i, o: _sim(o, "foo=1"), 2, ("foo=1",), (), ("{out}",)),
+    Case("tried", "simulate-unknown-scenario", lambda i, o: _sim(o, "sim=nonexistent"),
+         2, ("sim=nonexistent", "walking"), (), ("{out}",)),
+    Case("tried", "simulate-garbage-detector", lambda i, o: _sim(o, f"detector={i.dir / 'garbage.onnx'}"),
+         2, ("{in}/garbage.onnx",), (), ("{out}",)),
+    Case("tried", "simulate-duration-not-a-number", lambda i, o: _sim(o, "sim.duration_s=abc"),
+         2, ("sim.duration_s", "abc"), (), ("{out}",)),
+    Case("tried", "simulate-image-size-0", lambda i, o: _sim(o, "sim.image_size=[0,0]"),
+         2, ("sim.image_size",), (), ("{out}",)),
+    Case("tried", "simulate-seed-not-a-number", lambda i, o: _sim(o, "seed=abc"), 2, ("seed", "abc"), (), ("{out}",)),
+    Case("tried", "simulate-depth-model-without-path", lambda i, o: _sim(o, "depth=model"),
+         2, ("model_path",), (), ("{out}",)),
     # -- the run folder of an earlier training
     Case("run folder", "train-again-into-a-finished-run",
          lambda i, o: ["train", *TRAIN, f"hydra.run.dir={o}"],
@@ -352,6 +476,11 @@ def test_bad_input(case: Case, inputs: Inputs, request, tmp_path):
     said = message(proc)
     rcs = case.rc if isinstance(case.rc, tuple) else (case.rc,)
     assert proc.returncode in rcs, f"exit status {proc.returncode}, expected {case.rc}:\n{said[-3000:]}"
+    argv = case.args(inputs, out)
+    if proc.returncode == 2 and not argv[0].endswith(".py"):  # the error boundary's one line
+        assert f"depthnet {argv[0]}: error: " in proc.stderr, proc.stderr[-3000:]
+        assert "error: error:" not in proc.stderr and "HYDRA_FULL_ERROR" not in proc.stderr
+        assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
     for name in case.names:
         assert _fill(name, inputs, out, run) in said, f"{name!r} not named:\n{said[-3000:]}"
     assert snapshot(kept) == before, "a file written before the command changed"
