@@ -115,6 +115,10 @@ def depth_at(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 
 
+#: the smallest height and width of a frame (`as_bgr`)
+MIN_FRAME_SIDE = 2
+
+
 def as_bgr(image) -> tuple[np.ndarray | None, str | None]:
     """Normalise a decoded frame to BGR uint8 HxWx3: grey -> BGR, BGRA -> BGR, 16-bit -> 8-bit.
     Returns (None, reason) for empty or unusable frames."""
@@ -134,6 +138,7 @@ def as_bgr(image) -> tuple[np.ndarray | None, str | None]:
         image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     elif image.shape[2] != 3:
         return None, f"{image.shape[2]} channels"
-    if min(image.shape[:2]) < 2:
-        return None, "empty"
+    if min(image.shape[:2]) < MIN_FRAME_SIDE:
+        h, w = image.shape[:2]
+        return None, f"{h}x{w} pixels, smaller than the minimum {MIN_FRAME_SIDE}x{MIN_FRAME_SIDE}"
     return np.ascontiguousarray(image), None

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from depthnet.errors import InputError
 from depthnet.follow.types import Detection
 
 #: nominal frame rate of the drone camera [Part 2 §1; MoNA Bench]
@@ -38,7 +39,7 @@ FORMS = (
 )
 
 
-class BoxesFileError(ValueError):
+class BoxesFileError(InputError, ValueError):
     """A line of the boxes file is not valid (the message names file and line)."""
 
 
@@ -88,6 +89,10 @@ def parse_detection(obj: Any, where: str, notes: BoxNotes | None = None) -> Dete
             notes.swapped += 1
     score = obj.get("score")
     score = None if score is None else _number(score, "score", where)
+    if score is not None and not 0 <= score <= 1:
+        raise BoxesFileError(
+            f"{where}: score must be in [0, 1] (a detector's confidence), got {obj['score']!r}"
+        )
     label = obj.get("label")
     if notes is not None:
         notes.ignore(set(obj) - set(DETECTION_KEYS), where)
@@ -177,6 +182,11 @@ class BoxIndex:
                 timed.append((_number(obj["timestamp"], "timestamp", where), dets))
             else:
                 raise BoxesFileError(f"{where}: needs a 'frame' (int) or 'timestamp' (seconds) key")
+        if not text.strip():
+            raise BoxesFileError(
+                f"{path}: empty boxes file (no lines); a frame without detections is a line "
+                '{"frame": N, "boxes": []}'
+            )
         timed.sort(key=lambda t: t[0])
         for t, dets in timed:
             if index.times and index.times[-1] == t:

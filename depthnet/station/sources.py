@@ -25,6 +25,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from depthnet.errors import InputError
 from depthnet.follow.types import Detection
 from depthnet.runtime.frames import IMAGE_EXTENSIONS, as_bgr
 from depthnet.station.boxes import DEFAULT_FPS
@@ -45,7 +46,7 @@ __all__ = [
 ]
 
 
-class SourceError(RuntimeError):
+class SourceError(InputError, RuntimeError):
     """The frame source cannot be opened."""
 
 
