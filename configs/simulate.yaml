@@ -1,10 +1,12 @@
 # Closed-loop simulation of the pedestrian-following drone (docs/simulation.md):
 #   depthnet simulate [sim=walking] [depth=model model_path=RUN/model.onnx] [key=value ...]
 # The `sim` group is the scenario (room, pedestrian, drone, disturbance, detection events);
+# the `control` group the controller and the safety supervisor (controller.*, safety.*);
 # the keys below pick what runs in the loop. Outputs in the run dir: trace.jsonl, summary.json,
 # figures/{trajectory,distance,bearing,modes}.{png,pdf}.
 defaults:
   - sim: paper
+  - control: default     # controller.* and safety.* (configs/control/default.yaml)
   - paths: default
   - _self_
 
@@ -22,18 +24,6 @@ timing: fixed            # fixed: sim.control_period_s per step (reproducible) |
 seed: 0                  # room appearance, random detection drops, gusts
 figures: true            # PNG + PDF figures (needs matplotlib)
 out_dir: null            # default: the hydra run dir
-
-controller:              # depthnet.follow.controller.ControllerConfig; null keys: the preset's value
-  preset: default        # default (settles at d_desired) | paper (the printed o_desired = [D, D]: settles at sqrt(2) D)
-  k_psi: null
-  k_p: null
-  d_desired: null        # m (2.0)
-  offset: null           # standoff | paper | bearing | [x, y]
-  detect_threshold: null # detections to enter TRACK (3)
-  lost_threshold: null   # misses to go back to SEARCH (10)
-  search_yaw_deg: null   # 45
-  search_wait_s: null    # 2.0
-  iou_keep: null         # 0.3
 
 hydra:
   run:

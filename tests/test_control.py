@@ -260,7 +260,7 @@ def test_config_validation():
         ControllerConfig(offset="sideways")
     with pytest.raises(ValueError, match="two finite numbers"):
         ControllerConfig(offset=(1.0, math.inf))
-    with pytest.raises(ValueError, match="at least 1"):
+    with pytest.raises(ValueError, match=r"controller.lost_threshold: expected an integer >= 1"):
         ControllerConfig(lost_threshold=0)
 
 

@@ -114,6 +114,7 @@ def _load_builtin(scheme: str) -> None:
         "udp": "depthnet.drone.udp",
         "mavlink": "depthnet.drone.mavlink",
         "tello": "depthnet.drone.tello",
+        "sim": "depthnet.sim.adapter",
     }
     if scheme in module and scheme not in DRONES:
         importlib.import_module(module[scheme])

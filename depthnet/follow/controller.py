@@ -115,6 +115,12 @@ class ControllerConfig:
     frame: str = "map"  # "map": poses from odometry; "body": no odometry, p_d = 0, psi_d = 0
 
     def __post_init__(self) -> None:
+        from depthnet.follow.config import check_controller_values
+
+        names = ("k_psi", "k_p", "d_desired", "search_yaw_deg", "search_wait_s", "iou_keep")
+        numbers = {n: getattr(self, n) for n in (*names, "detect_threshold", "lost_threshold")}
+        for name, value in check_controller_values(numbers, lambda n: f"controller.{n}").items():
+            setattr(self, name, value)
         if self.frame not in FRAMES:
             raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if self.frame == "body" and self.offset != "bearing":

@@ -19,12 +19,14 @@ Returns the summary. Importing this module needs neither hydra nor torch; a chec
 from __future__ import annotations
 
 import json
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from depthnet.calibration import LinearCorrection
+from depthnet.follow.config import ControlConfigError
 from depthnet.sim.figures import write_figures
 from depthnet.sim.loop import ModelDepth, OracleDepth, SimConfig, Simulation
 from depthnet.sim.metrics import settle_distance, summarize
@@ -45,14 +47,18 @@ def _plain(node: Any) -> Any:
 
 def sim_config(cfg: Any) -> SimConfig:
     """The `SimConfig` of a composed simulate config: the ``sim`` node plus the top-level
-    ``seed``, ``timing``, ``readout`` and ``controller`` (null controller keys: the preset's)."""
+    ``seed``, ``timing``, ``readout``, ``controller`` and ``safety`` (the `control` config group;
+    null keys: the dataclasses' defaults). A bad controller or safety value raises
+    `ControlConfigError` naming its key."""
     controller = {k: v for k, v in (_plain(cfg.controller) or {}).items() if v is not None}
+    safety = {k: v for k, v in (_plain(cfg.get("safety")) or {}).items() if v is not None}
     return SimConfig.from_dict(
         _plain(cfg.sim),
         seed=int(cfg.seed),
         timing=str(cfg.timing),
         readout=str(cfg.readout),
         controller=controller,
+        safety=safety,
     )
 
 
@@ -113,6 +119,12 @@ def simulate(
         trace = sim.run(on_step=lambda rec: f.write(json.dumps(rec) + "\n"))
     wall = time.perf_counter() - wall
     summary = summarize(trace, settle_distance(sim_cfg.controller))
+    adapter = sim.adapter.stats()
+    summary.update(
+        interventions=sim.supervisor.counts(),
+        setpoints_sent=adapter["setpoints_sent"],
+        max_speed_m_s=adapter["max_speed_m_s"],
+    )
     summary.update(
         scenario=sim_cfg.name,
         depth=sim.depth.name,
@@ -143,10 +155,16 @@ def _out_dir(cfg: Any) -> Path:
 
 
 def main(cfg: Any) -> dict[str, Any]:
-    """The hydra task of ``depthnet simulate`` (module docstring); prints the summary."""
+    """The hydra task of ``depthnet simulate`` (module docstring); prints the summary. A bad
+    ``controller.*`` / ``safety.*`` value: ``depthnet simulate: error: KEY: ...`` and exit 2."""
     out_dir = _out_dir(cfg)
+    try:
+        sim_cfg = sim_config(cfg)
+    except ControlConfigError as e:
+        print(f"depthnet simulate: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     summary = simulate(
-        sim_config(cfg),
+        sim_cfg,
         out_dir,
         depth=depth_source(cfg),
         detector=detector_for(cfg),

@@ -10,7 +10,12 @@ responses would::
     dpsi/dt = clip(wrap(psi_c - psi) / tau_yaw, max_yaw_rate)
 
 integrated with explicit Euler steps of at most ``physics_dt_s``; the walls stop the drone
-``wall_margin`` metres short of them. The lag does not reject a disturbance: a constant push w
+``wall_margin`` metres short of them. The closed loop flies velocity setpoints instead (`Drone.fly`,
+through `depthnet.sim.adapter.SimDrone`): the safety supervisor's velocity law
+(`depthnet.follow.safety`) is the position loop, and the autopilot tracks the velocity within its
+own ``max_speed`` / ``max_yaw_rate_deg``, the disturbance added, the walls as above. A landing
+descends at ``descent_speed`` (m/s) to the floor: the camera's altitude ``z`` falls from
+``height`` to 0, and the drone is ``landed``. The lag does not reject a disturbance: a constant push w
 leaves the drone ``tau_pos * w`` off its command (while the speed limit is not reached).
 
 Disturbances, standing in for the ground effect to which the network's paper ascribes the
@@ -49,10 +54,11 @@ class DroneConfig:
     max_speed: float = 0.8  # m/s
     max_yaw_rate_deg: float = 90.0  # deg/s
     wall_margin: float = 0.3  # m
+    descent_speed: float = 0.5  # m/s when landing
 
     def __post_init__(self) -> None:
         self.start = tuple(float(v) for v in self.start)
-        for name in ("tau_pos_s", "tau_yaw_s", "max_speed", "max_yaw_rate_deg", "height"):
+        for name in ("tau_pos_s", "tau_yaw_s", "max_speed", "max_yaw_rate_deg", "height", "descent_speed"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"drone.{name} must be positive, got {getattr(self, name)}")
 
@@ -117,6 +123,13 @@ class Drone:
         self.x, self.y = cfg.start
         self.yaw = math.radians(cfg.yaw_deg)
         self.wind = np.zeros(2)  # the disturbance velocity of the last physics step
+        self.z = float(cfg.height)  # camera altitude above the floor
+        self.landing = False
+        self.speed = 0.0  # horizontal ground speed of the last physics step (m/s)
+
+    @property
+    def landed(self) -> bool:
+        return self.landing and self.z <= 0.0
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -142,4 +155,34 @@ class Drone:
             self.y = min(max(self.y + (vy + self.wind[1]) * dt, self.bounds[1][0]), self.bounds[1][1])
             rate = min(max(wrap_angle(psi_c - self.yaw) / cfg.tau_yaw_s, -max_rate), max_rate)
             self.yaw = wrap_angle(self.yaw + rate * dt)
+        return wind_sum / n
+
+    def fly(self, t: float, duration: float, velocity, yaw_rate: float) -> np.ndarray:
+        """Fly the map-frame velocity (vx, vy) m/s and ``yaw_rate`` rad/s from time ``t`` for
+        ``duration`` seconds (clipped to the drone's limits; while landing: descend, no horizontal
+        command); returns the mean disturbance velocity (zero on the floor)."""
+        cfg = self.cfg
+        n = max(1, math.ceil(duration / self.physics_dt - 1e-9))
+        dt = duration / n
+        vx, vy = (0.0, 0.0) if self.landing else (float(velocity[0]), float(velocity[1]))
+        speed = math.hypot(vx, vy)
+        if speed > cfg.max_speed:
+            vx, vy = vx * cfg.max_speed / speed, vy * cfg.max_speed / speed
+        max_rate = math.radians(cfg.max_yaw_rate_deg)
+        rate = 0.0 if self.landing else min(max(float(yaw_rate), -max_rate), max_rate)
+        wind_sum = np.zeros(2)
+        for i in range(n):
+            if self.landed:
+                self.wind = np.zeros(2)
+                self.speed = 0.0
+                continue
+            self.wind = self.disturbance.advance(t + i * dt, dt)
+            wind_sum += self.wind
+            x0, y0 = self.x, self.y
+            self.x = min(max(self.x + (vx + self.wind[0]) * dt, self.bounds[0][0]), self.bounds[0][1])
+            self.y = min(max(self.y + (vy + self.wind[1]) * dt, self.bounds[1][0]), self.bounds[1][1])
+            self.speed = math.hypot(self.x - x0, self.y - y0) / dt
+            self.yaw = wrap_angle(self.yaw + rate * dt)
+            if self.landing:
+                self.z = max(0.0, self.z - cfg.descent_speed * dt)
         return wind_sum / n

@@ -16,7 +16,17 @@ One control step at simulated time t (`Simulation.step`):
    psi_r = atan2(W/2 - x_obj, f_x), all by `depthnet.follow.measure.measure_boxes`, the ground
    station's own measurement;
 5. the tracking controller (`depthnet.follow.controller.TrackingController`) -> psi_c, p_c;
-6. the drone follows the command for one control period (`depthnet.sim.drone.Drone`).
+6. the safety supervisor (`depthnet.follow.safety.Supervisor`, the ``safety`` settings): the
+   command, the pose and the obstacles of the frame's depth (`depthnet.follow.obstacles`, the
+   target's box aside) -> a supervised setpoint, or a landing;
+7. the drone flies for one control period through the adapter interface
+   (`depthnet.sim.adapter.SimDrone`, the dynamics of `depthnet.sim.drone.Drone`): at
+   ``setpoint_hz`` the supervisor turns the setpoint into a velocity from the pose now
+   (`Supervisor.velocity`), the adapter flies it.
+
+Frame events (``detection``): ``stalls`` are intervals [t0, t1) during which no frame reaches
+the ground-station logic (steps 2-6 do not run; the drone keeps flying the last setpoint until
+the supervisor holds it, then lands it); the renderer still runs there, for the trace's truth.
 
 Simulated time is decoupled from wall time: ``timing="fixed"`` advances it by
 ``control_period_s`` per step, the new command acting at once (reproducible given the seed);
@@ -48,10 +58,14 @@ import numpy as np
 
 from depthnet.camera import PAPER_FOCAL
 from depthnet.distance import BOX_METHODS, box_distance
+from depthnet.follow.config import control_configs
 from depthnet.follow.controller import ControllerConfig, TrackingController
 from depthnet.follow.correction import resolve_correction
 from depthnet.follow.measure import measure_boxes
+from depthnet.follow.obstacles import half_fov, obstacle_points, to_map
+from depthnet.follow.safety import LAND, SafetyConfig, Supervisor
 from depthnet.follow.types import Detection
+from depthnet.sim.adapter import SimDrone
 from depthnet.sim.drone import Disturbance, DisturbanceConfig, Drone, DroneConfig
 from depthnet.sim.world import PedestrianConfig, RoomConfig, World
 from depthnet.synthetic import CameraPose, render_view
@@ -61,31 +75,26 @@ TIMINGS = ("fixed", "measured")
 
 @dataclass
 class DetectionConfig:
-    """Detection events: random drops and blackouts (intervals [t0, t1) s without any box);
-    the true box counts as a detection when at least ``min_box_px`` wide and high."""
+    """Detection and frame events: random drops, blackouts (intervals [t0, t1) s without any
+    box) and stalls (intervals without any frame); the true box counts as a detection when at
+    least ``min_box_px`` wide and high."""
 
     drop_prob: float = 0.0
     blackouts: list[tuple[float, float]] = field(default_factory=list)
+    stalls: list[tuple[float, float]] = field(default_factory=list)
     min_box_px: int = 3
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.drop_prob <= 1.0:
             raise ValueError(f"detection.drop_prob must be in [0, 1], got {self.drop_prob}")
         self.blackouts = [(float(a), float(b)) for a, b in self.blackouts]
+        self.stalls = [(float(a), float(b)) for a, b in self.stalls]
 
     def hidden(self, t: float) -> bool:
         return any(a <= t < b for a, b in self.blackouts)
 
-
-def _controller_config(value: Any) -> ControllerConfig:
-    """A ControllerConfig from one, or from a mapping with an optional ``preset`` name."""
-    if isinstance(value, ControllerConfig):
-        return value
-    d = dict(value or {})
-    preset = d.pop("preset", "default")
-    if isinstance(d.get("offset"), (list, tuple)):
-        d["offset"] = tuple(d["offset"])
-    return ControllerConfig.preset(preset, **d)
+    def stalled(self, t: float) -> bool:
+        return any(a <= t < b for a, b in self.stalls)
 
 
 @dataclass
@@ -109,6 +118,8 @@ class SimConfig:
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     detection: DetectionConfig = field(default_factory=DetectionConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    setpoint_hz: float = 20.0  # the supervisor's velocity setpoints per simulated second
 
     _NESTED = {
         "room": RoomConfig,
@@ -123,14 +134,20 @@ class SimConfig:
             raise ValueError(f"timing must be one of {TIMINGS}, got {self.timing!r}")
         if self.readout not in BOX_METHODS:
             raise ValueError(f"readout must be one of {BOX_METHODS}, got {self.readout!r}")
-        if not (self.duration_s > 0 and self.control_period_s > 0):
-            raise ValueError("duration_s and control_period_s must be positive")
+        if not (self.duration_s > 0 and self.control_period_s > 0 and self.setpoint_hz > 0):
+            raise ValueError("duration_s, control_period_s and setpoint_hz must be positive")
         self.image_size = tuple(int(v) for v in self.image_size)
         for key, cls in self._NESTED.items():
             value = getattr(self, key)
             if not isinstance(value, cls):
                 setattr(self, key, _build(cls, value, key))
-        self.controller = _controller_config(self.controller)
+        # controller / safety: mappings of config keys, checked by the one validation (follow.config)
+        ctrl = None if isinstance(self.controller, ControllerConfig) else self.controller
+        safe = None if isinstance(self.safety, SafetyConfig) else self.safety
+        if ctrl is not None or safe is not None:
+            c, sf = control_configs(ctrl, safe)
+            self.controller = c if ctrl is not None else self.controller
+            self.safety = sf if safe is not None else self.safety
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], **overrides: Any) -> SimConfig:
@@ -208,23 +225,38 @@ class Simulation:
             Disturbance(cfg.disturbance, np.random.default_rng(gust_ss)),
             cfg.physics_dt_s,
         )
+        self.adapter = SimDrone("sim", drone=self.drone, setpoint_hz=cfg.setpoint_hz)
+        self.adapter.connect()
         self.controller = TrackingController(cfg.controller)
+        self.supervisor = Supervisor(cfg.safety, frame=cfg.controller.frame)
         self.drop_rng = np.random.default_rng(drop_ss)
         self.depth = depth if depth is not None else OracleDepth()
         self.detector = detector
         self.t, self.k = 0.0, 0
-        self.active: tuple | None = None  # the command the drone follows (p_c, psi_c)
+        self.next_tick = 0.0
+        self.cmd = None  # the controller's last command
+        self.blocks = [(sorted(b["x"]), sorted(b["y"])) for b in cfg.room.furniture]
 
     def view(self) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         """(BGR frame, true depth, render meta) of the drone's camera now."""
         cfg, (x, y, yaw) = self.cfg, self.drone.pose
-        pose = CameraPose(x, y, cfg.drone.height, math.degrees(yaw), cfg.drone.pitch_down_deg)
+        z = max(self.drone.z, 0.05)  # landed: the camera just above the floor
+        pose = CameraPose(x, y, z, math.degrees(yaw), cfg.drone.pitch_down_deg)
         h, w = cfg.image_size
         people = [self.world.person(self.t)]
         rgb, depth, meta = render_view(
             self.world.scene, pose, h, w, people=people, focal=cfg.focal_px, with_instance=True
         )
         return np.ascontiguousarray(rgb[..., ::-1]), depth, meta
+
+    def obstacle_distance(self) -> float | None:
+        """The horizontal distance from the drone's centre to the nearest furniture block (m)."""
+        x, y = self.drone.x, self.drone.y
+        dists = [
+            math.hypot(max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1))
+            for (x0, x1), (y0, y1) in self.blocks
+        ]
+        return min(dists) if dists else None
 
     def true_box(self, meta: dict[str, Any]) -> list[float] | None:
         box = meta["people"][0]["bbox"]
@@ -254,14 +286,30 @@ class Simulation:
             correction=getattr(self.depth, "correction", None),
         )
 
-    def step(self) -> dict[str, Any]:
-        """One control step (module docstring); returns its trace record."""
-        cfg, t = self.cfg, self.t
-        x, y, yaw = self.drone.pose
-        frame, true_depth, meta = self.view()
-        person = meta["people"][0]
-        truth = self.true_box(meta)
+    def fly(self, t0: float, t1: float) -> np.ndarray:
+        """Fly from ``t0`` to ``t1``: at each setpoint tick the supervisor's velocity from the pose
+        then, the adapter flying it between ticks; returns the mean disturbance velocity."""
+        period = 1.0 / self.cfg.setpoint_hz
+        t, wind, total = t0, np.zeros(2), 0.0
+        while t < t1 - 1e-12:
+            if self.next_tick <= t + 1e-9:
+                tick = self.supervisor.velocity(t, self.drone.pose)
+                if tick.action == LAND:
+                    if not self.drone.landing:
+                        self.adapter.land()
+                else:
+                    self.adapter.send(tick.command)
+                self.next_tick = t + period
+            end = min(t1, self.next_tick)
+            wind += self.adapter.advance(t, end - t) * (end - t)
+            total += end - t
+            t = end
+        return wind / max(total, 1e-12)
 
+    def control(self, t: float, frame: np.ndarray, true_depth: np.ndarray, meta: dict[str, Any], truth):
+        """Steps 2-6 of one frame: (command, detections, hidden, dropped, timings)."""
+        cfg = self.cfg
+        x, y, yaw = self.drone.pose
         t0 = time.perf_counter()
         if self.detector is not None:
             dets = list(self.detector.detect(frame))
@@ -273,53 +321,100 @@ class Simulation:
         t1 = time.perf_counter()
         depth = self.depth(frame, true_depth)
         t2 = time.perf_counter()
-        measurements = [m for m in self.measure(depth, seen, float(meta["fx"])) if m.bearing is not None]
+        fx = float(meta["fx"])
+        measurements = [m for m in self.measure(depth, seen, fx) if m.bearing is not None]
         cmd = self.controller.step(t, (x, y, yaw), measurements)
+        points = obstacle_points(
+            depth,
+            fx,
+            pitch_down_deg=cfg.drone.pitch_down_deg + cfg.mount_offset_deg,
+            exclude=[cmd.box] if cmd.box is not None else [],
+            band=cfg.safety.obstacle_band,
+        )
+        if self.supervisor.frame == "map":
+            points = to_map(points, (x, y, yaw))
+        self.supervisor.supervise(t, cmd, (x, y, yaw), points, half_fov(depth.shape[1], fx))
         t3 = time.perf_counter()
+        return cmd, dets, hidden, dropped, (t0, t1, t2, t3)
 
-        latency = t3 - t0
-        if cfg.timing == "fixed":  # the command acts at once, for one control period
-            dt, active = cfg.control_period_s, (cmd.p_c, cmd.psi_c)
-        else:  # while the step computed, the drone flew the previous command
-            dt, active = max(latency, 1e-3), self.active or (cmd.p_c, cmd.psi_c)
-        wind = self.drone.advance(t, dt, *active)
-        self.active = (cmd.p_c, cmd.psi_c)
-        pt = cmd.p_t or (None, None)
+    def step(self) -> dict[str, Any]:
+        """One control step (module docstring); returns its trace record."""
+        cfg, t = self.cfg, self.t
+        x, y, yaw = self.drone.pose
+        frame, true_depth, meta = self.view()
+        person = meta["people"][0]
+        truth = self.true_box(meta)
+        stalled = cfg.detection.stalled(t)
+        counts = dict(self.supervisor.interventions)
+        if stalled:  # no frame reaches the ground-station logic
+            dets, hidden, dropped, clock = [], False, False, (0.0, 0.0, 0.0, 0.0)
+            dt = cfg.control_period_s
+            wind = self.fly(t, t + dt)
+        elif cfg.timing == "fixed":  # the setpoint acts at once, for one control period
+            self.cmd, dets, hidden, dropped, clock = self.control(t, frame, true_depth, meta, truth)
+            dt = cfg.control_period_s
+            wind = self.fly(t, t + dt)
+        else:  # while the step computed, the drone flew the previous setpoint
+            previous = self.supervisor.setpoint
+            self.cmd, dets, hidden, dropped, clock = self.control(t, frame, true_depth, meta, truth)
+            dt = max(clock[3] - clock[0], 1e-3)
+            setpoint, self.supervisor.setpoint = self.supervisor.setpoint, previous
+            wind = self.fly(t, t + dt)
+            self.supervisor.setpoint = setpoint
+        cmd = self.cmd
+        t0, t1, t2, t3 = clock
+        sp = self.supervisor.setpoint
+        acted = {
+            r: n - counts.get(r, 0) for r, n in self.supervisor.interventions.items() if n > counts.get(r, 0)
+        }
+        pt = cmd.p_t if cmd is not None and cmd.p_t else (None, None)
+        fresh = cmd is not None and not stalled
         rec = {
             "step": self.k,
             "t": _r(t, 4),
             "dt": _r(dt, 5),
             "x": _r(x),
             "y": _r(y),
+            "z": _r(self.drone.z),
             "yaw_deg": _r(math.degrees(yaw), 3),
             "ped_x": _r(person["x"]),
             "ped_y": _r(person["y"]),
             "ped_heading_deg": _r(person["heading_deg"], 2),
-            "mode": cmd.mode,
-            "switched": bool(cmd.switched),
-            "detect_count": cmd.detect_count,
-            "not_detect_count": cmd.not_detect_count,
+            "mode": cmd.mode if cmd is not None else "SEARCH",
+            "switched": bool(fresh and cmd.switched),
+            "detect_count": cmd.detect_count if cmd is not None else 0,
+            "not_detect_count": cmd.not_detect_count if cmd is not None else 0,
             "detections": len(dets),
             "hidden": hidden,
             "dropped": dropped,
-            "box": None if cmd.box is None else [_r(v, 2) for v in cmd.box],
+            "stalled": stalled,
+            "box": None if not fresh or cmd.box is None else [_r(v, 2) for v in cmd.box],
             "truth_box": truth,
-            "estimate_m": _r(cmd.d_xy),
+            "estimate_m": _r(cmd.d_xy) if fresh else None,
             "true_distance_m": _r(self.true_distance(true_depth, meta, truth)),
             "axis_distance_m": _r(person["horizontal_distance"]),
-            "psi_r_deg": None if cmd.psi_r is None else _r(math.degrees(cmd.psi_r), 3),
+            "obstacle_distance_m": _r(self.obstacle_distance()),
+            "psi_r_deg": None if not fresh or cmd.psi_r is None else _r(math.degrees(cmd.psi_r), 3),
             "true_bearing_deg": _r(person["bearing_deg"], 3),
-            "psi_c_deg": _r(math.degrees(cmd.psi_c), 3),
-            "x_c": _r(cmd.p_c[0]),
-            "y_c": _r(cmd.p_c[1]),
+            "psi_c_deg": _r(math.degrees(cmd.psi_c), 3) if cmd is not None else None,
+            "x_c": _r(cmd.p_c[0]) if cmd is not None else None,
+            "y_c": _r(cmd.p_c[1]) if cmd is not None else None,
             "x_t": _r(pt[0]),
             "y_t": _r(pt[1]),
+            "sp_x": _r(sp.p[0]) if sp is not None else None,
+            "sp_y": _r(sp.p[1]) if sp is not None else None,
+            "sp_psi_deg": _r(math.degrees(sp.psi), 3) if sp is not None else None,
+            "action": sp.action if sp is not None else None,
+            "interventions": acted,
+            "landing": self.drone.landing,
+            "landed": self.drone.landed,
+            "speed_m_s": _r(self.drone.speed),
             "wind_x": _r(wind[0]),
             "wind_y": _r(wind[1]),
             "detect_ms": _r(1e3 * (t1 - t0), 3),
             "depth_ms": _r(1e3 * (t2 - t1), 3),
             "control_ms": _r(1e3 * (t3 - t2), 3),
-            "latency_ms": _r(1e3 * latency, 3),
+            "latency_ms": _r(1e3 * (t3 - t0), 3),
         }
         self.k += 1
         # fixed timing: t = k * period, free of the rounding a running sum accumulates

@@ -25,6 +25,13 @@ settles at, `settle_distance`), ``mean_distance_m`` and ``drift_m_per_s`` (least
 slope) of the true distance over the window, ``max_abs_error_m`` there, ``bearing_abs_mean_deg``
 (mean |true bearing| there: psi_r -> 0), ``tracking_fraction``, dropped / hidden detections and
 the mean wall-clock latencies of the stages.
+
+Safety (`depthnet.follow.safety`): ``min_distance_m``, the closest horizontal centre-to-centre
+distance between the drone and the pedestrian's axis over the run; ``min_obstacle_distance_m``,
+the closest horizontal distance from the drone's centre to a furniture block (None in a room
+without any); ``landed``; `depthnet.sim.cli.simulate` adds the supervisor's ``interventions``
+(reason -> count), the adapter's ``setpoints_sent`` and ``max_speed_m_s`` (the fastest the drone
+moved over the ground).
 """
 
 from __future__ import annotations
@@ -67,6 +74,11 @@ def _f(v: float | None, digits: int = 4) -> float | None:
 
 def _mean(values: Sequence[float]) -> float | None:
     return float(np.mean(values)) if len(values) else None
+
+
+def _min(values: Sequence[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(min(vals)) if vals else None
 
 
 def settling_time(t: np.ndarray, inside: np.ndarray, hold_s: float) -> tuple[float | None, bool]:
@@ -159,5 +171,9 @@ def summarize(
         "depth_ms_mean": _f(_mean([r["depth_ms"] for r in trace]), 3),
         "control_ms_mean": _f(_mean([r["control_ms"] for r in trace]), 3),
         "latency_ms_mean": _f(_mean([r["latency_ms"] for r in trace]), 3),
+        "min_distance_m": _f(_min([r.get("axis_distance_m") for r in trace])),
+        "min_obstacle_distance_m": _f(_min([r.get("obstacle_distance_m") for r in trace])),
+        "landed": bool(trace[-1].get("landed", False)),
+        "steps_stalled": sum(1 for r in trace if r.get("stalled")),
     }
     return summary

@@ -1,0 +1,402 @@
+"""The safety supervisor between the tracking controller and a drone adapter (pure computation).
+
+The controller (`depthnet.follow.controller`) proposes a position and yaw setpoint per frame; the
+supervisor makes it safe and turns it into velocity setpoints at the adapter's rate. Two calls:
+
+- `Supervisor.supervise` once per frame (a fresh measurement): the controller's command, the pose
+  (map frame; None in the body frame), the obstacles seen in that frame's depth
+  (`depthnet.follow.obstacles`) and the camera's half field of view -> a `Setpoint` (a position
+  and yaw to fly to, or the action ``land``);
+- `Supervisor.velocity` at the setpoint rate (the ground station's sender thread, the simulator's
+  setpoint ticks) with the latest pose -> a `Tick`: ``fly`` with a `VelocityCommand`, ``hold`` or
+  ``land``. The velocity law, with p' the supervised position setpoint and psi' its yaw::
+
+      v        = clip((p' - p) / tau_s, max_speed)
+      yaw_rate = clip(wrap(psi' - psi) / tau_yaw_s, max_yaw_rate)
+
+  In the map frame p, psi come from odometry; in the body frame (no odometry) p = 0, psi = 0 at
+  each fresh setpoint and the pose since is dead-reckoned from the velocities sent.
+
+Limits (`SafetyConfig`, defaults in brackets) and the intervention each one counts:
+
+- ``speed_limit``: no velocity above ``max_speed`` (0.5 m/s), and no position setpoint farther
+  than ``max_speed`` x 1 s from the last reported position;
+- ``yaw_rate_limit``: no yaw rate above ``max_yaw_rate`` (45 deg/s);
+- ``min_distance``: no position setpoint closer than ``min_distance`` (1.0 m, horizontal, drone
+  centre to the estimated person) to the target (a controller set for less, e.g. ``d_desired``
+  below it, is clamped here); at the setpoint rate a barrier keeps the approach speed towards
+  the target at most (d - min_distance) / ``guard_tau_s``, which backs the drone off when the
+  measured distance falls below min_distance. Backing off from a person beats the blind-speed
+  cap below: the back-off may reach ``max_speed`` even backwards (a person walking at the drone
+  faster than ``blind_speed`` would otherwise close in);
+- ``geofence``: with odometry, no position setpoint farther than ``geofence`` (5 m) from the start;
+- ``distance_jump``: a read-out that jumps more than ``distance_jump`` (1.5 m) between two frames
+  of the same target (overlapping boxes, no mode switch) moves the yaw only;
+- ``obstacle``: no motion towards an obstacle point (the depth map's, the target's box aside)
+  nearer than ``obstacle_distance`` (0.8 m); farther ones limit the approach speed to
+  (d - obstacle_distance) / ``guard_tau_s``. In the map frame the points of earlier frames that
+  the current frame does not see (outside its field of view) are remembered for
+  ``obstacle_memory_s`` (10 s; within 3 m), so a pillar the drone turns or slides away from still
+  counts when it is beside the drone; the points a frame sees replace the memory within its view.
+  In the body frame only the current frame's points count;
+- ``blind_speed``: a motion whose bearing lies outside the camera's field of view (backwards,
+  sideways beyond it) at most ``blind_speed`` (0.25 m/s);
+- ``target_lost_land``: no target for ``lost_land_s`` (30 s; the controller searches meanwhile):
+  land;
+- ``frame_timeout_hold`` / ``link_lost_land``: no fresh frame for ``frame_timeout_s`` (1 s): hold;
+  for ``link_land_s`` (5 s): land.
+
+The position clamps run in the order min_distance, geofence, speed_limit; the velocity caps in
+the order blind_speed, obstacle, speed_limit, min_distance (then max_speed again). Counts: the
+position clamps per frame where they acted, the velocity caps per setpoint where they acted, the
+hold and the landings once per episode. Each reason is logged (``on_event``) when it starts
+acting, not at every setpoint. A landing is final: the supervisor answers ``land`` from then on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from depthnet.follow.controller import SEARCH, Command
+from depthnet.follow.types import HOLD, VelocityCommand, iou, wrap_angle
+
+REASONS = (
+    "speed_limit",
+    "yaw_rate_limit",
+    "min_distance",
+    "geofence",
+    "distance_jump",
+    "obstacle",
+    "blind_speed",
+    "target_lost_land",
+    "frame_timeout_hold",
+    "link_lost_land",
+)
+FLY, HOLD_ACTION, LAND = "fly", "hold", "land"
+
+
+@dataclass
+class SafetyConfig:
+    """The supervisor's limits (module docstring); every one a finite number > 0."""
+
+    max_speed: float = 0.5  # m/s
+    max_yaw_rate: float = 45.0  # deg/s
+    min_distance: float = 1.0  # m, horizontal, drone centre to the estimated person
+    geofence: float = 5.0  # m around the start pose (with odometry)
+    distance_jump: float = 1.5  # m between two frames of the same target
+    obstacle_distance: float = 0.8  # m
+    blind_speed: float = 0.25  # m/s outside the camera's field of view
+    lost_land_s: float = 30.0  # s without a target before landing
+    frame_timeout_s: float = 1.0  # s without a frame before holding
+    link_land_s: float = 5.0  # s without a frame before landing
+    tau_s: float = 0.5  # s, the velocity law's position time constant
+    tau_yaw_s: float = 0.3  # s, its yaw time constant
+    guard_tau_s: float = 0.2  # s, the barriers' time constant (min_distance, obstacle)
+    obstacle_band: float = 0.5  # m above and below the camera where a depth point is an obstacle
+    obstacle_memory_s: float = 10.0  # s an obstacle point out of view is remembered (map frame)
+
+    def __post_init__(self) -> None:
+        from depthnet.follow.config import check_safety_values
+
+        for name, value in check_safety_values(asdict(self), lambda n: f"safety.{n}").items():
+            setattr(self, name, value)
+
+
+class Setpoint(NamedTuple):
+    """A supervised setpoint: position ``p`` and yaw ``psi`` in ``frame`` ("map"; "body": relative
+    to the pose at capture), the target estimate the barrier keeps away from, the obstacle points
+    (N, 2) in the same frame, the camera's half field of view (rad), and ``action`` (fly / land)."""
+
+    t: float
+    frame: str
+    p: tuple[float, float]
+    psi: float
+    action: str = FLY
+    target: tuple[float, float] | None = None
+    obstacles: np.ndarray | None = None
+    half_fov: float | None = None
+    reasons: tuple[str, ...] = ()
+
+
+class Tick(NamedTuple):
+    """One setpoint-rate output: ``action`` (fly / hold / land), the velocity (HOLD unless fly),
+    and the reasons that acted on it."""
+
+    action: str
+    command: VelocityCommand
+    reasons: tuple[str, ...] = ()
+
+
+def _norm(v: Sequence[float]) -> float:
+    return math.hypot(float(v[0]), float(v[1]))
+
+
+def _toward(origin: Sequence[float], point: Sequence[float], radius: float, away_from=None):
+    """The point at ``radius`` from ``origin`` in the direction of ``point`` (or of ``away_from``
+    when ``point`` coincides with ``origin``)."""
+    dx, dy = point[0] - origin[0], point[1] - origin[1]
+    n = math.hypot(dx, dy)
+    if n < 1e-9:
+        if away_from is None:
+            return (float(origin[0]) + radius, float(origin[1]))
+        dx, dy = away_from[0] - origin[0], away_from[1] - origin[1]
+        n = max(math.hypot(dx, dy), 1e-9)
+    return (origin[0] + radius * dx / n, origin[1] + radius * dy / n)
+
+
+@dataclass
+class Supervisor:
+    """Per-frame supervision and setpoint-rate velocities (module docstring). ``frame``: "map"
+    (poses from odometry) or "body"; ``on_event(t, reason, text)``: an intervention started."""
+
+    config: SafetyConfig = field(default_factory=SafetyConfig)
+    frame: str = "map"
+    on_event: Callable[[float, str, str], None] | None = None
+
+    def __post_init__(self) -> None:
+        if self.frame not in ("map", "body"):
+            raise ValueError(f"frame must be 'map' or 'body', got {self.frame!r}")
+        self.interventions: Counter[str] = Counter()
+        self.events: list[tuple[float, str, str]] = []
+        self.setpoint: Setpoint | None = None
+        self.start: tuple[float, float] | None = None
+        self.t0: float | None = None
+        self.last_frame_t: float | None = None
+        self.last_seen_t: float | None = None
+        self.prev: tuple[float, tuple] | None = None  # (distance, box) of the last frame's target
+        self.target: tuple[float, float] | None = None
+        self.landing: str | None = None  # the reason of the landing, once decided
+        self.holding = False
+        self.active: set[str] = set()  # reasons acting at the last call (for onset logging)
+        self.body_pose = [0.0, 0.0, 0.0]  # body frame: dead-reckoned since the last fresh setpoint
+        self.last_tick: tuple[float, VelocityCommand] | None = None
+        self.max_speed_sent = 0.0
+        self.setpoints = 0
+        self.memory = (np.zeros((0, 2)), np.zeros(0))  # remembered obstacle points (map) and when seen
+
+    # ----------------------------------------------------------------- bookkeeping
+    def _note(self, t: float, reasons: list[str], text: dict[str, str], level: str) -> tuple[str, ...]:
+        for r in reasons:
+            self.interventions[r] += 1
+        now = {f"{level}:{r}" for r in reasons}
+        for tag in sorted(now - {a for a in self.active if a.startswith(level + ":")}):
+            r = tag.split(":", 1)[1]
+            self.events.append((float(t), r, text.get(r, r)))
+            if self.on_event is not None:
+                self.on_event(float(t), r, text.get(r, r))
+        self.active = {a for a in self.active if not a.startswith(level + ":")} | now
+        return tuple(reasons)
+
+    def counts(self) -> dict[str, int]:
+        """``interventions``: reason -> count (only reasons that acted)."""
+        return {r: self.interventions[r] for r in REASONS if self.interventions[r]}
+
+    # ----------------------------------------------------------------- per frame
+    def supervise(
+        self,
+        t: float,
+        command: Command,
+        pose: Sequence[float] | None = None,
+        obstacles: np.ndarray | None = None,
+        half_fov: float | None = None,
+    ) -> Setpoint:
+        """The supervised setpoint of one frame's command (module docstring); ``pose`` (x, y, yaw)
+        in the map frame (ignored in the body frame), ``obstacles`` (N, 2) in the command's frame."""
+        cfg, t = self.config, float(t)
+        if self.t0 is None:
+            self.t0 = self.last_seen_t = t
+        self.last_frame_t = t
+        self.holding = False
+        if self.landing is not None:
+            return self.setpoint
+        body = self.frame == "body"
+        if body:
+            p_d, psi_d = (0.0, 0.0), 0.0
+        else:
+            p_d, psi_d = (float(pose[0]), float(pose[1])), float(pose[2])
+            if self.start is None:
+                self.start = p_d
+        seen = command.target is not None and command.mode != SEARCH
+        if seen:
+            self.last_seen_t = t
+        if command.mode == SEARCH:
+            self.target, self.prev = None, None
+        reasons: list[str] = []
+        text: dict[str, str] = {}
+        if t - self.last_seen_t >= cfg.lost_land_s:
+            self.landing = "target_lost_land"
+            text["target_lost_land"] = f"no target for {t - self.last_seen_t:.1f} s: landing"
+            self._note(t, ["target_lost_land"], text, "frame")
+            self.setpoint = Setpoint(t, self.frame, p_d, psi_d, LAND, reasons=("target_lost_land",))
+            return self.setpoint
+        if body and command.hold and self.setpoint is not None:
+            return self.setpoint  # a held body-frame command refers to an earlier capture: keep flying it
+        if body:  # a fresh capture: the new origin; a target estimate of an earlier one is void
+            self.body_pose = [0.0, 0.0, 0.0]
+            self.target = None
+            if self.last_tick is not None:  # dead reckoning restarts here
+                self.last_tick = (t, self.last_tick[1])
+        p_c = (float(command.p_c[0]), float(command.p_c[1]))
+        psi_c = float(command.psi_c)
+
+        d = command.d_xy if seen else None
+        if d is not None and math.isfinite(d):
+            jump = self.prev is not None and not command.switched and iou(self.prev[1], command.box) > 0.0
+            if jump and abs(d - self.prev[0]) > cfg.distance_jump:
+                reasons.append("distance_jump")
+                text["distance_jump"] = f"read-out jumped {self.prev[0]:.2f} -> {d:.2f} m: yaw only"
+                p_c = p_d if body or self.setpoint is None else self.setpoint.p
+            elif command.p_t is not None:
+                self.target = (float(command.p_t[0]), float(command.p_t[1]))
+            self.prev = (float(d), tuple(command.box))
+
+        if self.target is not None and _norm((p_c[0] - self.target[0], p_c[1] - self.target[1])) < (
+            cfg.min_distance - 1e-9
+        ):
+            reasons.append("min_distance")
+            text["min_distance"] = f"setpoint nearer than {cfg.min_distance:g} m to the person: clamped"
+            p_c = _toward(self.target, p_c, cfg.min_distance, away_from=p_d)
+        if not body and _norm((p_c[0] - self.start[0], p_c[1] - self.start[1])) > cfg.geofence:
+            reasons.append("geofence")
+            text["geofence"] = f"setpoint beyond the {cfg.geofence:g} m geofence: clamped"
+            p_c = _toward(self.start, p_c, cfg.geofence)
+        if _norm((p_c[0] - p_d[0], p_c[1] - p_d[1])) > cfg.max_speed * 1.0:
+            reasons.append("speed_limit")
+            text["speed_limit"] = f"setpoint farther than {cfg.max_speed:g} m/s x 1 s: clamped"
+            p_c = _toward(p_d, p_c, cfg.max_speed * 1.0)
+        done = self._note(t, reasons, text, "frame")
+        if not body and obstacles is not None:
+            obstacles = self._remember(t, p_d, psi_d, np.asarray(obstacles, dtype=np.float64), half_fov)
+        self.setpoints += 1
+        self.setpoint = Setpoint(t, self.frame, p_c, psi_c, FLY, self.target, obstacles, half_fov, done)
+        return self.setpoint
+
+    def _remember(self, t: float, p_d, psi_d: float, points: np.ndarray, fov: float | None) -> np.ndarray:
+        """The map-frame obstacle points of this frame plus the remembered ones it does not see."""
+        old, ages = self.memory
+        if len(old):
+            r = old - np.asarray(p_d)
+            bearing = np.abs(np.vectorize(wrap_angle)(np.arctan2(r[:, 1], r[:, 0]) - psi_d))
+            keep = (t - ages <= self.config.obstacle_memory_s) & (np.hypot(r[:, 0], r[:, 1]) <= 3.0)
+            if fov is not None:
+                keep &= bearing > fov
+            old, ages = old[keep], ages[keep]
+        points = points.reshape(-1, 2)
+        self.memory = (np.concatenate([old, points]), np.concatenate([ages, np.full(len(points), t)]))
+        return self.memory[0]
+
+    # ----------------------------------------------------------------- setpoint rate
+    def _dead_reckon(self, t: float) -> None:
+        if self.last_tick is None:
+            return
+        t_prev, cmd = self.last_tick
+        dt = max(0.0, t - t_prev)
+        x, y, psi = self.body_pose
+        if cmd.frame == "body":  # FLU velocity -> the capture frame
+            vx = math.cos(psi) * cmd.vx - math.sin(psi) * cmd.vy
+            vy = math.sin(psi) * cmd.vx + math.cos(psi) * cmd.vy
+        else:
+            vx, vy = cmd.vx, cmd.vy
+        self.body_pose = [x + vx * dt, y + vy * dt, wrap_angle(psi + cmd.yaw_rate * dt)]
+
+    def _stop(self, t: float, action: str, reason: str, text: str) -> Tick:
+        self._note(t, [reason] if reason else [], {reason: text}, "tick")
+        self.last_tick = (t, HOLD)
+        return Tick(action, HOLD, (reason,) if reason else ())
+
+    def velocity(self, t: float, pose: Sequence[float] | None = None) -> Tick:
+        """The velocity setpoint at time ``t`` from the pose now (map frame: (x, y, yaw), from
+        odometry; ignored in the body frame): module docstring."""
+        cfg, t = self.config, float(t)
+        body = self.frame == "body"
+        if body:
+            self._dead_reckon(t)
+        if self.landing is not None:
+            return self._stop(t, LAND, "", "")
+        sp = self.setpoint
+        if sp is None or self.last_frame_t is None:
+            return self._stop(t, HOLD_ACTION, "", "")
+        stalled = t - self.last_frame_t
+        if stalled >= cfg.link_land_s:
+            self.landing = "link_lost_land"
+            return self._stop(t, LAND, "link_lost_land", f"no frame for {stalled:.1f} s: landing")
+        if stalled >= cfg.frame_timeout_s:
+            reason = "" if self.holding else "frame_timeout_hold"
+            self.holding = True
+            return self._stop(t, HOLD_ACTION, reason, f"no frame for {stalled:.1f} s: holding")
+        if body:
+            x, y, psi = self.body_pose
+        else:
+            x, y, psi = (float(v) for v in pose[:3])
+        reasons: list[str] = []
+        v = np.array([(sp.p[0] - x) / cfg.tau_s, (sp.p[1] - y) / cfg.tau_s])
+        p = np.array([x, y])
+
+        speed = float(np.hypot(*v))
+        if speed > cfg.blind_speed:
+            rel = wrap_angle(math.atan2(v[1], v[0]) - psi)
+            if sp.half_fov is None or abs(rel) > sp.half_fov:
+                v *= cfg.blind_speed / speed
+                reasons.append("blind_speed")
+        if sp.obstacles is not None and len(sp.obstacles):
+            r = np.asarray(sp.obstacles, dtype=np.float64) - p
+            dist = np.hypot(r[:, 0], r[:, 1])
+            for i in np.argsort(dist):
+                if dist[i] > cfg.obstacle_distance + cfg.max_speed * cfg.guard_tau_s * 4 or dist[i] < 1e-6:
+                    break
+                u = r[i] / dist[i]
+                allowed = max(0.0, (dist[i] - cfg.obstacle_distance) / cfg.guard_tau_s)
+                approach = float(v @ u)
+                if approach > allowed + 1e-9:
+                    v -= (approach - allowed) * u
+                    if "obstacle" not in reasons:
+                        reasons.append("obstacle")
+        speed = float(np.hypot(*v))
+        if speed > cfg.max_speed:
+            v *= cfg.max_speed / speed
+            reasons.append("speed_limit")
+        if sp.target is not None:
+            r = np.asarray(sp.target) - p
+            d = float(np.hypot(*r))
+            if d > 1e-6:
+                u = r / d
+                allowed = (d - cfg.min_distance) / cfg.guard_tau_s
+                approach = float(v @ u)
+                if approach > allowed + 1e-9:
+                    v -= (approach - allowed) * u
+                    reasons.append("min_distance")
+                    speed = float(np.hypot(*v))
+                    if speed > cfg.max_speed:
+                        v *= cfg.max_speed / speed
+        max_rate = math.radians(cfg.max_yaw_rate)
+        rate = wrap_angle(sp.psi - psi) / cfg.tau_yaw_s
+        if abs(rate) > max_rate:
+            rate = math.copysign(max_rate, rate)
+            reasons.append("yaw_rate_limit")
+        if body:  # the capture frame -> the drone's body frame now (FLU)
+            c, s = math.cos(psi), math.sin(psi)
+            cmd = VelocityCommand(
+                vx=c * v[0] + s * v[1], vy=-s * v[0] + c * v[1], yaw_rate=rate, frame="body"
+            )
+        else:
+            cmd = VelocityCommand(vx=float(v[0]), vy=float(v[1]), yaw_rate=rate, frame="map")
+        text = {
+            "blind_speed": f"motion outside the field of view: at most {cfg.blind_speed:g} m/s",
+            "obstacle": f"obstacle nearer than {cfg.obstacle_distance:g} m ahead: motion towards it removed",
+            "speed_limit": f"velocity capped at {cfg.max_speed:g} m/s",
+            "min_distance": f"approach towards the person limited at {cfg.min_distance:g} m",
+            "yaw_rate_limit": f"yaw rate capped at {cfg.max_yaw_rate:g} deg/s",
+        }
+        done = self._note(t, reasons, text, "tick")
+        self.last_tick = (t, cmd)
+        self.max_speed_sent = max(self.max_speed_sent, cmd.speed)
+        return Tick(FLY, cmd, done)
+
+
+__all__ = ["FLY", "HOLD_ACTION", "LAND", "REASONS", "SafetyConfig", "Setpoint", "Supervisor", "Tick"]
