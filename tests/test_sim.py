@@ -86,7 +86,9 @@ def test_standing_pedestrian_acquired_from_out_of_view_and_held_at_2m(tmp_path):
 
 
 def test_walking_pedestrian_followed_with_bounded_error(tmp_path):
-    summary, trace = simulate(tmp_path, "sim=walking", "sim.duration_s=30")
+    # the supervisor's limits lifted to the drone's own (0.8 m/s): the lag of the drone only
+    free = ("safety.max_speed=0.8", "safety.blind_speed=0.8")
+    summary, trace = simulate(tmp_path, "sim=walking", "sim.duration_s=30", *free)
     assert summary["lost_episodes"] == 0 and summary["mode_switches"] == 1
     walked = sum(
         math.hypot(b["ped_x"] - a["ped_x"], b["ped_y"] - a["ped_y"]) for a, b in zip(trace, trace[1:])
@@ -95,10 +97,19 @@ def test_walking_pedestrian_followed_with_bounded_error(tmp_path):
     walking = after(trace, 8.0)  # 2 s after it starts walking
     assert all(r["mode"] == "TRACK" and r["true_distance_m"] is not None for r in walking)
     errors = np.array([abs(r["true_distance_m"] - 2.0) for r in walking])
-    # measured at 96x128: max 0.21 m (the lag of the drone: speed x tau_pos = 0.2 m), mean 0.14 m
+    # measured at 96x128: max 0.20 m (the lag of the drone: speed x tau_s = 0.2 m), mean 0.15 m
     assert errors.max() < 0.3
     assert errors.mean() < 0.2
     assert max(abs(r["true_bearing_deg"]) for r in walking) < 10.0
+    # the default limits: backing off from the walker is motion the camera does not see, at most
+    # blind_speed (0.25 m/s) against its 0.4 m/s; it comes closer (measured: max error 0.62 m,
+    # mean 0.34 m), never nearer than min_distance, and the drone keeps facing it
+    summary, trace = simulate(tmp_path / "default", "sim=walking", "sim.duration_s=30")
+    assert summary["lost_episodes"] == 0 and summary["interventions"]["blind_speed"] > 0
+    errors = np.array([abs(r["true_distance_m"] - 2.0) for r in after(trace, 8.0)])
+    assert errors.max() < 0.7 and errors.mean() < 0.4
+    assert summary["min_distance_m"] > 1.0 + 0.4
+    assert max(abs(r["true_bearing_deg"]) for r in after(trace, 8.0)) < 10.0
 
 
 def test_random_detection_drops_keep_track(tmp_path):
@@ -184,14 +195,28 @@ def test_measured_timing_advances_by_the_latency(tmp_path):
 def test_measured_timing_applies_each_command_one_computation_late(timing):
     cfg = SimConfig(image_size=(48, 64), timing=timing, controller={"search_wait_s": 0.0})
     sim = Simulation(cfg)  # a 45 deg search turn commanded at every step
-    flown = []
-    advance = sim.drone.advance
-    sim.drone.advance = lambda t, dt, p_c, psi_c: flown.append((p_c, psi_c)) or advance(t, dt, p_c, psi_c)
-    recs = [sim.step() for _ in range(4)]
-    commands = [((r["x_c"], r["y_c"]), r["psi_c_deg"]) for r in recs]
-    flown = [((round(p[0], 4), round(p[1], 4)), round(math.degrees(a), 3)) for p, a in flown]
+    flown = []  # the supervised setpoint each velocity setpoint flies towards, per step
+    velocity = sim.supervisor.velocity
+
+    def record(t, pose=None):
+        sp = sim.supervisor.setpoint  # measured timing: none yet while the first step computes
+        if sp is not None:
+            flown[-1].add((sp.p, round(math.degrees(sp.psi), 3)))
+        return velocity(t, pose)
+
+    sim.supervisor.velocity = record
+    recs = []
+    while sim.t < 0.4 and len(recs) < 400:  # measured steps are shorter than the 50 ms tick
+        flown.append(set())
+        recs.append(sim.step())
+    commands = [((r["sp_x"], r["sp_y"]), r["sp_psi_deg"]) for r in recs]
+    flown = [{((round(p[0], 4), round(p[1], 4)), a) for p, a in step} for step in flown]
     expected = commands if timing == "fixed" else commands[:1] + commands[:-1]
-    assert flown == expected and commands[0] != commands[1]
+    # the setpoint ticks of a step (every 50 ms; a measured step may be shorter and have none)
+    # fly one setpoint: this step's (fixed) or the previous one's (measured)
+    ticked = [k for k in range(1, len(recs)) if flown[k]]
+    assert len(ticked) >= 3 and all(flown[k] == {expected[k]} for k in ticked)
+    assert commands[0] != commands[1] and (timing == "measured" or len(ticked) == len(recs) - 1)
 
 
 def test_depth_model_path_runs_with_a_random_network(tmp_path):
@@ -261,7 +286,18 @@ def test_hydra_main_writes_into_the_run_dir(tmp_path, monkeypatch):
 
 
 def test_every_scenario_composes():
-    for name in ("paper", "walking", "disturbance", "push", "drops", "lost"):
+    for name in (
+        "paper",
+        "walking",
+        "disturbance",
+        "push",
+        "drops",
+        "lost",
+        "approach",
+        "blackout",
+        "stall",
+        "obstacle",
+    ):
         from depthnet.sim.cli import sim_config
 
         cfg = sim_config(compose_cfg([f"sim={name}"]))
