@@ -35,7 +35,9 @@ import contextlib
 import json
 import logging
 import math
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from depthnet.calibration import LinearCorrection
@@ -47,11 +49,18 @@ from depthnet.errors import (
     ProviderUnavailableError,
 )
 from depthnet.files import check_output_path
+from depthnet.follow.config import ControlConfigError
 from depthnet.logs import LogWriter, logging_to
 from depthnet.precision import names
 from depthnet.runtime.loader import BACKENDS, load_deploy_model
 from depthnet.station.boxes import DEFAULT_FPS, BoxesFileError
-from depthnet.station.options import add_live_arguments, build_tracking, close_live, open_boxes
+from depthnet.station.options import (
+    add_live_arguments,
+    build_tracking,
+    check_control_flags,
+    close_live,
+    open_boxes,
+)
 from depthnet.station.runner import RunnerOptions, run
 from depthnet.station.sources import SourceError, open_source
 from depthnet.station.video import probe_video_writer
@@ -273,8 +282,18 @@ def _write_summary(summary, path: str) -> bool:
     return True
 
 
+def _terminated(signum, frame) -> None:
+    """SIGTERM ends the run as Ctrl-C does: the loop stops, the drone's on-exit action runs."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:  # the controller and safety flags: the one validation (depthnet.follow.config), naming the flag
+        check_control_flags(args)
+    except ControlConfigError as e:
+        parser.error(str(e))
     try:  # the outputs (and the log beside them) are checked before anything is written
         check_outputs(args)
         log_file = args.log or (Path(args.out).with_suffix(".log") if args.out else None)
@@ -283,8 +302,14 @@ def main(argv=None) -> int:
     except OutputPathError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    with logging_to(log_file, stream=sys.stderr):  # stdout may carry the JSON lines
-        return _run(args)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminated) if main_thread else None
+    try:
+        with logging_to(log_file, stream=sys.stderr):  # stdout may carry the JSON lines
+            return _run(args)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -308,9 +333,13 @@ def _run(args: argparse.Namespace) -> int:
         )
         tracking = build_tracking(args)  # before the boxes: a stream binds its socket last
         boxes = None
-        if args.boxes:
-            tol = args.box_tolerance if args.box_tolerance is not None else 0.5 / source.fps
-            boxes = open_boxes(args.boxes, tolerance=tol, wait_s=args.box_wait)
+        try:
+            if args.boxes:
+                tol = args.box_tolerance if args.box_tolerance is not None else 0.5 / source.fps
+                boxes = open_boxes(args.boxes, tolerance=tol, wait_s=args.box_wait)
+        except BaseException:
+            close_live(boxes, tracking)  # a drone already flying runs its on-exit action
+            raise
         options = RunnerOptions(
             pitch_down_deg=args.pitch,
             mount_offset_deg=args.mount_offset,

@@ -10,10 +10,14 @@ this module once per frame, with ``tracking=None`` for a plain depth run:
 - :func:`line_fields` - the frame's extra output fields: ``queue_ms`` (capture -> start of
   processing), ``file`` (folder source), ``detect_ms`` (detector), ``control`` (the command);
 - :func:`latency_ms` - capture -> publication, so a queue in front of the runner shows;
-- :func:`finish` - frames dropped by a live source and the live counters into the summary.
+- :func:`finish` - frames dropped by a live source and the live counters into the summary; with
+  a drone (``--drone``, `depthnet.station.flight.Flight`) the on-exit action first, then the
+  flight's ``interventions``, ``landed``, ``setpoints_sent`` and ``max_speed_m_s``.
 
-The controller (`depthnet.follow.controller.TrackingController`) knows nothing of transports; the
-command goes out as one JSON datagram (``--commands udp://HOST:PORT``,
+The controller (`depthnet.follow.controller.TrackingController`) knows nothing of transports.
+With ``--drone URL`` its command goes through the safety supervisor to the drone adapter
+(`depthnet.station.flight`), with the pose of the adapter's telemetry when it reports one (map
+frame); without a drone it goes out as one JSON datagram (``--commands udp://HOST:PORT``,
 `depthnet.station.transport.UdpCommandSender`). Without the drone's odometry the controller
 runs in the drone's body frame (p_d = 0, psi_d = 0 at each frame, setpoints relative to the pose
 at capture; `depthnet.follow.controller`). Schemas: docs/tracking.md.
@@ -49,6 +53,7 @@ class Tracking:
     controller: TrackingController | None = None
     commands: Any = None
     track_labels: frozenset[str] | None = None
+    flight: Any = None  # `depthnet.station.flight.Flight` (``--drone``): supervisor and adapter
     detector_errors: int = 0
     detector_ms: list[float] = field(default_factory=list)
     mode_switches: int = 0
@@ -57,9 +62,10 @@ class Tracking:
     last: Command | None = None
 
     def __post_init__(self) -> None:
-        if self.controller is not None and self.controller.config.frame != "body":
+        map_pose = self.flight is not None and self.flight.frame == "map"
+        if self.controller is not None and self.controller.config.frame != "body" and not map_pose:
             raise ValueError(
-                "the runner has no drone pose input: its controller must run in the body frame "
+                "without a drone reporting its pose the controller must run in the body frame "
                 "(ControllerConfig(frame='body', offset='bearing'))"
             )
 
@@ -79,6 +85,8 @@ class Tracking:
         if self.commands is not None:
             out["commands_sent"] = int(getattr(self.commands, "sent", 0))
             out["commands_failed"] = self.commands_failed
+        if self.flight is not None:
+            out.update(self.flight.stats())
         return out
 
 
@@ -113,9 +121,18 @@ def candidates(
     return out, index
 
 
-def _control(tracking: Tracking, frame: Frame, measurements: Sequence[Measurement]) -> dict[str, Any]:
+def _control(
+    tracking: Tracking, frame: Frame, measurements: Sequence[Measurement], depth=None, camera=None
+) -> dict[str, Any]:
     meas, index = candidates(measurements, tracking.track_labels)
-    cmd = tracking.controller.step(frame.timestamp, None, meas)
+    flight = tracking.flight
+    pose = flight.pose() if flight is not None else None
+    cmd = tracking.controller.step(frame.timestamp, pose, meas)
+    safety = None
+    if flight is not None:  # the supervisor sees the candidates' index, before the line's renumbering
+        focal = camera.focal if camera is not None else 1.0
+        pitch = camera.pitch_down_deg if camera is not None else 0.0
+        safety = flight.on_frame(cmd, pose, depth, focal, pitch)
     if cmd.target is not None:
         cmd.target = index[cmd.target]  # from the candidates to the line's "boxes"
     tracking.modes[cmd.mode] = tracking.modes.get(cmd.mode, 0) + 1
@@ -127,13 +144,21 @@ def _control(tracking: Tracking, frame: Frame, measurements: Sequence[Measuremen
         if not tracking.commands.send(datagram):
             tracking.commands_failed += 1
     del doc["schema"]
+    if safety is not None:
+        doc["safety"] = safety
     return doc
 
 
 def line_fields(
-    tracking: Tracking | None, frame: Frame, measurements: Sequence[Measurement], t0: float
+    tracking: Tracking | None,
+    frame: Frame,
+    measurements: Sequence[Measurement],
+    t0: float,
+    depth=None,
+    camera=None,
 ) -> dict[str, Any]:
-    """The frame's output fields besides the runner's own (``t0``: when the runner took the frame)."""
+    """The frame's output fields besides the runner's own (``t0``: when the runner took the frame;
+    ``depth``, ``camera``: the frame's depth map and camera, for the supervisor's obstacle check)."""
     fields: dict[str, Any] = {}
     if frame.capture_time is not None:
         fields["queue_ms"] = round(max(0.0, 1000.0 * (t0 - frame.capture_time)), 2)
@@ -142,7 +167,7 @@ def line_fields(
     if tracking is not None and tracking.detector is not None and tracking.detector_ms:
         fields["detect_ms"] = round(tracking.detector_ms[-1], 2)
     if tracking is not None and tracking.controller is not None:
-        fields["control"] = _control(tracking, frame, measurements)
+        fields["control"] = _control(tracking, frame, measurements, depth, camera)
     return fields
 
 
@@ -166,6 +191,13 @@ def finish(tracking: Tracking | None, source: Any, boxes: Any, summary: Any, ski
     box_stats = getattr(boxes, "stats", None)
     if callable(box_stats):
         live.update(box_stats())
+    if tracking is not None and tracking.flight is not None:
+        tracking.flight.finish("end of run")  # the on-exit action, before its outcome is summarised
+        stats = tracking.flight.stats()
+        summary.interventions = stats["interventions"]
+        summary.landed = stats["landed"]
+        summary.setpoints_sent = stats["setpoints_sent"]
+        summary.max_speed_m_s = stats["max_speed_m_s"]
     if tracking is not None:
         live.update(tracking.stats())
     summary.live = live

@@ -10,17 +10,79 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import fields
 from typing import Any
 
+from depthnet.drone.base import open_drone, scheme_of
+from depthnet.follow.config import control_configs
 from depthnet.follow.controller import ControllerConfig, TrackingController
+from depthnet.follow.safety import SafetyConfig
 from depthnet.runtime.detector import COCO_NAMES, YoloDetector
 from depthnet.runtime.onnx_runtime import PROVIDERS
 from depthnet.station.box_stream import BoxStream, is_stream
 from depthnet.station.boxes import BoxIndex
+from depthnet.station.flight import ON_EXIT, Flight
 from depthnet.station.live import Tracking
 from depthnet.station.transport import UdpCommandSender
 
-__all__ = ["add_live_arguments", "build_tracking", "close_live", "open_boxes", "parse_classes"]
+__all__ = [
+    "add_live_arguments",
+    "build_tracking",
+    "check_control_flags",
+    "close_live",
+    "open_boxes",
+    "parse_classes",
+]
+
+CONTROLLER = ControllerConfig()  # the one home of the defaults: the dataclasses' fields
+SAFETY = SafetyConfig()
+#: controller flags -> ControllerConfig fields
+CONTROLLER_FLAGS = {"d_desired": "--d-desired", "k_psi": "--k-psi", "k_p": "--k-p"}
+#: SafetyConfig field -> help (units; the default is appended from the dataclass)
+SAFETY_HELP = {
+    "max_speed": "fastest velocity setpoint, m/s; a position setpoint lies at most max-speed x 1 s away",
+    "max_yaw_rate": "fastest yaw rate, deg/s",
+    "min_distance": "no setpoint nearer the person than this, m (horizontal, drone centre to the estimate)",
+    "geofence": "with odometry: no setpoint farther than this from the start, m",
+    "distance_jump": "a read-out jumping more than this between two frames of the target moves the yaw only, m",
+    "obstacle_distance": "no motion towards a depth point nearer than this, m",
+    "blind_speed": "fastest motion outside the camera's field of view (backwards, sideways), m/s",
+    "lost_land_s": "land after this long without a target, s",
+    "frame_timeout_s": "hold after this long without a frame, s",
+    "link_land_s": "land after this long without a frame, s",
+    "tau_s": "velocity law: position time constant, s",
+    "tau_yaw_s": "velocity law: yaw time constant, s",
+    "guard_tau_s": "time constant of the min-distance and obstacle barriers, s",
+    "obstacle_band": "depth points this far above or below the camera are obstacles, m",
+    "obstacle_memory_s": "obstacle points out of view are remembered this long (with odometry), s",
+}
+
+
+def _number(text: str) -> float | str:
+    """A controller / safety flag's value: a float where it parses, else the text, which the one
+    validation (`check_control_flags`) refuses naming the flag."""
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def safety_flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _flag(group: str, name: str) -> str:
+    return CONTROLLER_FLAGS.get(name, f"--{name}") if group == "controller" else safety_flag(name)
+
+
+def check_control_flags(args: argparse.Namespace, frame: str = "body"):
+    """(ControllerConfig, SafetyConfig) of the flags through the one validation
+    (`depthnet.follow.config.control_configs`); `ControlConfigError` naming the flag."""
+    controller = {name: getattr(args, name) for name in CONTROLLER_FLAGS}
+    if frame == "body":
+        controller.update(frame="body", offset="bearing")
+    safety = {f.name: getattr(args, f.name) for f in fields(SafetyConfig)}
+    return control_configs(controller, safety, key=_flag)
 
 
 def parse_classes(text: str) -> tuple[int, ...] | None:
@@ -98,13 +160,41 @@ def add_live_arguments(p: argparse.ArgumentParser, positive, non_negative) -> No
     )
     g.add_argument(
         "--commands",
-        help="udp://HOST:PORT: send each command as one JSON datagram (implies --control)",
+        help="udp://HOST:PORT: send each command as one JSON datagram (implies --control); "
+        "an alias of --drone udp://HOST:PORT where that adapter is installed",
     )
+    c = CONTROLLER
     g.add_argument(
-        "--d-desired", type=positive, default=2.0, help="controller stand-off distance in metres (2)"
+        "--d-desired", type=_number, default=c.d_desired, help=f"stand-off distance, m ({c.d_desired:g})"
     )
-    g.add_argument("--k-psi", type=positive, default=1.0, help="controller yaw gain K_psi (1)")
-    g.add_argument("--k-p", type=positive, default=1.0, help="controller position gain K_p (1)")
+    g.add_argument("--k-psi", type=_number, default=c.k_psi, help=f"controller yaw gain K_psi ({c.k_psi:g})")
+    g.add_argument("--k-p", type=_number, default=c.k_p, help=f"controller position gain K_p ({c.k_p:g})")
+    f = p.add_argument_group("flight: the drone and the safety supervisor (docs/tracking.md)")
+    f.add_argument(
+        "--drone",
+        default="none",
+        help="the drone: none (compute and record, send nothing; default), sim (a simulated vehicle), "
+        "udp://HOST:PORT, mavlink:CONNECTION, tello://HOST; a drone other than none turns the controller "
+        "on, with the safety supervisor between it and the drone",
+    )
+    f.add_argument(
+        "--on-exit",
+        choices=ON_EXIT,
+        default=None,
+        help="what the drone does when the run ends (the source's end, Ctrl-C, SIGTERM, an error): "
+        "land (default) or hover (refused for tello)",
+    )
+    f.add_argument("--takeoff", action="store_true", help="arm and take off before the first frame")
+    f.add_argument("--takeoff-alt", type=positive, default=1.2, help="take-off altitude, m (1.2)")
+    f.add_argument("--setpoint-hz", type=positive, default=20.0, help="velocity setpoints a second (20)")
+    for fld in fields(SafetyConfig):
+        default = getattr(SAFETY, fld.name)
+        f.add_argument(
+            safety_flag(fld.name),
+            type=_number,
+            default=default,
+            help=f"{SAFETY_HELP[fld.name]} ({default:g})",
+        )
     g.add_argument(
         "--track-label",
         action="append",
@@ -126,7 +216,10 @@ def open_boxes(spec: str, *, tolerance: float, wait_s: float = 0.0) -> BoxIndex 
 
 def build_tracking(args: argparse.Namespace) -> Tracking | None:
     """The detector, controller and command sender the options ask for (None: none of them)."""
-    control = args.control or args.commands is not None
+    drone_url = _drone_url(args)
+    control = args.control or args.commands is not None or drone_url is not None
+    if (args.takeoff or args.on_exit) and drone_url is None:
+        raise ValueError("--takeoff and --on-exit need --drone URL (a drone to fly)")
     if args.track_label and not control:
         raise ValueError("--track-label needs --control or --commands")
     if args.detector is None and not control:
@@ -144,16 +237,49 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
             threads=args.threads,
             backend=args.detector_backend,
         )
-    controller = commands = None
+    controller = commands = flight = None
     if control:
-        config = ControllerConfig(
-            k_psi=args.k_psi, k_p=args.k_p, d_desired=args.d_desired, frame="body", offset="bearing"
-        )
+        frame = "body"
+        if drone_url is not None:
+            flight = open_flight(args, drone_url)
+            frame = flight.connect()
+        config, _ = check_control_flags(args, frame)
         controller = TrackingController(config)
-        if args.commands is not None:
+        if args.commands is not None and flight is None:
             commands = UdpCommandSender(args.commands)
     labels = frozenset(args.track_label) if args.track_label else None
-    return Tracking(detector=detector, controller=controller, commands=commands, track_labels=labels)
+    tracking = Tracking(
+        detector=detector, controller=controller, commands=commands, track_labels=labels, flight=flight
+    )
+    if flight is not None:
+        flight.start()
+    return tracking
+
+
+def _drone_url(args: argparse.Namespace) -> str | None:
+    """The drone to fly (None: no flight): ``--drone``, else ``--commands`` where the udp adapter
+    is installed (otherwise ``--commands`` sends the controller's datagrams itself, unsupervised)."""
+    drone = None if args.drone in (None, "none") else args.drone
+    if args.commands is not None:
+        if drone is not None and drone != args.commands:
+            raise ValueError(f"--commands {args.commands} and --drone {args.drone}: give one drone")
+        try:
+            import depthnet.drone.udp  # noqa: F401 - registers the udp adapter
+        except ModuleNotFoundError:
+            return drone
+        drone = args.commands
+    return drone
+
+
+def open_flight(args: argparse.Namespace, url: str) -> Flight:
+    """The `Flight` of ``--drone`` with the safety flags (checked) and the exit action."""
+    scheme = scheme_of(url)
+    on_exit = args.on_exit or "land"
+    if on_exit == "hover" and scheme == "tello":
+        raise ValueError("--on-exit hover: a Tello has no hold mode to hover in; use --on-exit land")
+    _, safety = check_control_flags(args)
+    adapter = open_drone(url, setpoint_hz=args.setpoint_hz)
+    return Flight(adapter, safety, on_exit=on_exit, takeoff_alt=args.takeoff_alt if args.takeoff else None)
 
 
 def close_live(boxes: Any, tracking: Tracking | None) -> None:
@@ -162,3 +288,5 @@ def close_live(boxes: Any, tracking: Tracking | None) -> None:
         boxes.close()
     if tracking is not None and tracking.commands is not None:
         tracking.commands.close()
+    if tracking is not None and tracking.flight is not None:
+        tracking.flight.finish("closed")

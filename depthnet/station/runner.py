@@ -399,7 +399,7 @@ def _publish(run: _Run, frame: Frame, depth, t0: float, boxes, tracking: live.Tr
     camera = frame_camera(frame, depth.shape[1], run.opts)
     meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction)
     scale = _scale(run, frame, depth, camera)
-    extra = live.line_fields(tracking, frame, meas, t0)
+    extra = live.line_fields(tracking, frame, meas, t0, depth, camera)
     _write(run, frame, depth, records, scale, live.latency_ms(frame, t0), extra)
     run.timed("output", t)
 

@@ -55,6 +55,12 @@ class Summary:
     model: str = ""
     providers: list[str] = field(default_factory=list)
     live: dict[str, Any] = field(default_factory=dict)  # live loop counters (depthnet.station.live)
+    # with --drone (depthnet.station.flight): the supervisor's interventions (reason -> count),
+    # whether the drone landed, the setpoints sent and the fastest the drone moved (m/s)
+    interventions: dict[str, int] | None = None
+    landed: bool | None = None
+    setpoints_sent: int | None = None
+    max_speed_m_s: float | None = None
     pipeline: bool = False  # the stages ran overlapped (depthnet.station.pipeline)
     stage_ms: dict[str, dict[str, float]] = field(default_factory=dict)  # stage -> mean, p50 (ms), frames
     inference_hz: float | None = None  # 1000 / mean inference time
@@ -106,6 +112,12 @@ class Summary:
         if self.scale_recovery:
             lines.append(
                 f"scale       mean {f(self.scale_mean, '.4f')} over {self.scale_frames} frames, CV {f(self.scale_cv_percent, '.2f')}%"
+            )
+        if self.landed is not None:
+            acted = ", ".join(f"{k} {v}" for k, v in self.interventions.items()) or "none"
+            lines.append(
+                f"flight      landed {self.landed}, {self.setpoints_sent} setpoints, fastest "
+                f"{self.max_speed_m_s:.2f} m/s; interventions: {acted}"
             )
         if self.live:
             lines.append(

@@ -1,0 +1,182 @@
+"""The ground station's flight: the safety supervisor between the controller and a drone adapter.
+
+`Flight` owns one `depthnet.drone.base.DroneAdapter` (``--drone URL``) and one
+`depthnet.follow.safety.Supervisor`. `start` connects (and takes off with ``--takeoff``) and
+starts the sender thread; per frame (`on_frame`, from `depthnet.station.live`) the controller's
+command, the pose of the adapter's telemetry (map frame when it has one: odometry, else the body
+frame) and the obstacles of the frame's depth map go through `Supervisor.supervise`; the sender
+thread calls `Supervisor.velocity` at ``--setpoint-hz`` with the latest pose and sends the result,
+holds or lands (a stalled video: hold after ``--frame-timeout-s``, land after ``--link-land-s``).
+
+`finish` runs the on-exit action (``--on-exit land|hover``) whatever ended the run: the source's
+end, Ctrl-C, SIGTERM (the command line turns it into KeyboardInterrupt) or an exception in the
+loop; it is idempotent. Its counters (`stats`) go into the summary: ``interventions``, ``landed``,
+``setpoints_sent``, ``max_speed_m_s`` (the fastest the drone moved: the telemetry's velocity, else
+the fastest setpoint sent).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from typing import Any
+
+from depthnet.drone.base import DroneAdapter
+from depthnet.follow.controller import Command
+from depthnet.follow.obstacles import half_fov, obstacle_points, to_map
+from depthnet.follow.safety import HOLD_ACTION, LAND, SafetyConfig, Supervisor
+
+log = logging.getLogger(__name__)
+
+ON_EXIT = ("land", "hover")
+
+
+class Flight:
+    """The supervised link to one drone (module docstring)."""
+
+    def __init__(
+        self,
+        adapter: DroneAdapter,
+        safety: SafetyConfig,
+        *,
+        on_exit: str = "land",
+        takeoff_alt: float | None = None,
+    ) -> None:
+        if on_exit not in ON_EXIT:
+            raise ValueError(f"--on-exit: must be one of {', '.join(ON_EXIT)}, got {on_exit!r}")
+        self.adapter, self.safety = adapter, safety
+        self.on_exit, self.takeoff_alt = on_exit, takeoff_alt
+        self.frame = "body"
+        self.supervisor: Supervisor | None = None
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.thread: threading.Thread | None = None
+        self.landed = False
+        self.exit_action: str | None = None
+        self.max_speed = 0.0
+        self.finished = False
+        self.command: dict[str, Any] | None = None
+
+    # ----------------------------------------------------------------- start
+    def connect(self, timeout_s: float = 5.0) -> str:
+        """Connect the adapter; returns the controller's frame: "map" when its telemetry has a pose."""
+        self.adapter.connect(timeout_s)
+        self.frame = "map" if self.adapter.telemetry().pose is not None else "body"
+        self.supervisor = Supervisor(self.safety, frame=self.frame, on_event=self._event)
+        return self.frame
+
+    def start(self) -> None:
+        """Take off (when asked) and start streaming setpoints."""
+        if self.supervisor is None:
+            self.connect()
+        if self.takeoff_alt is not None:
+            self.adapter.takeoff(self.takeoff_alt)
+        self.thread = threading.Thread(target=self._loop, name="gs-setpoints", daemon=True)
+        self.thread.start()
+
+    def _event(self, t: float, reason: str, text: str) -> None:
+        log.info("[ground-station] safety: %s (%s)", reason, text)
+
+    # ----------------------------------------------------------------- per frame
+    def pose(self) -> tuple[float, float, float] | None:
+        """(x, y, yaw) of the adapter's telemetry in the map frame, or None (body frame)."""
+        if self.frame != "map":
+            return None
+        p = self.adapter.telemetry().pose
+        return None if p is None else (float(p[0]), float(p[1]), float(p[3]))
+
+    def on_frame(self, command: Command, pose, depth, focal: float, pitch_down_deg: float) -> dict[str, Any]:
+        """Supervise one frame's command; returns the line's ``safety`` field."""
+        points = None
+        if depth is not None:
+            points = obstacle_points(
+                depth,
+                focal,
+                pitch_down_deg=pitch_down_deg,
+                exclude=[command.box] if command.box is not None else [],
+                band=self.safety.obstacle_band,
+            )
+            if self.frame == "map" and pose is not None:
+                points = to_map(points, pose)
+        fov = half_fov(depth.shape[1], focal) if depth is not None else None
+        with self.lock:
+            sp = self.supervisor.supervise(time.monotonic(), command, pose, points, fov)
+            self.command = command.to_json()
+        return {
+            "action": sp.action,
+            "frame": sp.frame,
+            "x": round(sp.p[0], 4),
+            "y": round(sp.p[1], 4),
+            "psi": round(sp.psi, 5),
+            "interventions": list(sp.reasons),
+        }
+
+    # ----------------------------------------------------------------- setpoint rate
+    def _loop(self) -> None:
+        period = 1.0 / self.adapter.setpoint_hz
+        while not self.stop.is_set():
+            t0 = time.monotonic()
+            try:
+                self.tick()
+            except Exception as e:  # a failed send never kills the thread; finish() lands
+                log.error("[ground-station] setpoint failed: %s", e)
+            if self.landed:
+                return
+            self.stop.wait(max(0.0, period - (time.monotonic() - t0)))
+
+    def tick(self) -> None:
+        """One setpoint: the supervisor's velocity from the latest pose, sent, held or landed."""
+        pose = self.pose()
+        with self.lock:
+            tick = self.supervisor.velocity(time.monotonic(), pose)
+            command = self.command
+        if tick.action == LAND:
+            self._land()
+        elif tick.action == HOLD_ACTION:
+            self.adapter.hold()
+        else:
+            self.adapter.send(tick.command, command)
+        vel = self.adapter.telemetry().velocity
+        speed = math.hypot(vel[0], vel[1]) if vel is not None else tick.command.speed
+        self.max_speed = max(self.max_speed, speed)
+
+    def _land(self) -> None:
+        if not self.landed:
+            self.adapter.land()
+            self.landed = True
+            self.exit_action = self.exit_action or "land"
+
+    # ----------------------------------------------------------------- end
+    def finish(self, reason: str = "") -> None:
+        """Stop streaming, run the on-exit action, close the adapter (idempotent)."""
+        if self.finished:
+            return
+        self.finished = True
+        self.stop.set()
+        if self.thread is not None:
+            self.thread.join(5.0)
+        try:
+            if not self.landed:
+                if self.on_exit == "land":
+                    self._land()
+                else:
+                    self.adapter.hover()
+                    self.exit_action = "hover"
+                log.info("[ground-station] on exit (%s): %s", reason or "end", self.exit_action)
+        finally:
+            self.adapter.close()
+
+    def stats(self) -> dict[str, Any]:
+        sup = self.supervisor
+        sent = self.adapter.stats().get("setpoints_sent", 0)
+        return {
+            "drone": self.adapter.url,
+            "control_frame": self.frame,
+            "interventions": sup.counts() if sup is not None else {},
+            "landed": bool(self.landed),
+            "exit_action": self.exit_action,
+            "setpoints_sent": int(sent),
+            "max_speed_m_s": round(self.max_speed, 4),
+        }

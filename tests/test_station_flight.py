@@ -1,0 +1,177 @@
+"""The ground station flies through the safety supervisor (--drone): the simulated adapter in
+process, and a recording adapter (registered by the test) through the real command line in a
+subprocess for the on-exit action at the source's end, on SIGTERM, on Ctrl-C and on an error."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from depthnet.export.exporter import export_onnx  # noqa: E402
+from depthnet.models import build_model  # noqa: E402
+from depthnet.station.cli import main  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SIZE = "48x64"
+
+RECORDER = '''
+"""A drone adapter that records every call, one JSON line each, in the file its URL names."""
+import json, time
+from depthnet.drone.base import DroneAdapter, register
+from depthnet.follow.types import Telemetry
+
+
+@register("rec")
+class Recorder(DroneAdapter):
+    def __init__(self, url, **options):
+        super().__init__(url, **options)
+        path, _, fail = url.split(":", 1)[1].partition("?fail=")
+        self.path, self.fail, self.frames, self.sent = path, int(fail or 0), 0, 0
+
+    def _log(self, call, **kw):
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"call": call, **kw}) + "\\n")
+
+    def connect(self, timeout_s=5.0):
+        self._log("connect")
+
+    def takeoff(self, altitude_m, timeout_s=60.0):
+        self._log("takeoff", altitude=altitude_m)
+
+    def send(self, cmd, command=None):
+        self.sent += 1
+        self._log("send", vx=cmd.vx, vy=cmd.vy, yaw_rate=cmd.yaw_rate, frame=cmd.frame, hold=cmd.hold)
+
+    def land(self, timeout_s=30.0):
+        self._log("land")
+
+    def hover(self):
+        self._log("hover")
+
+    def close(self):
+        self._log("close")
+
+    def telemetry(self):
+        self.frames += 1
+        if self.fail and self.frames > self.fail:
+            raise RuntimeError("telemetry link broke")
+        # ?fail=N: a pose (the map frame: the loop itself reads the telemetry), broken after N calls
+        return Telemetry(t=time.monotonic(), link_alive=True, pose=(0.0, 0.0, 1.0, 0.0) if self.fail else None)
+
+    def stats(self):
+        return {"setpoints_sent": self.sent}
+'''
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("flight") / "b0.onnx"
+    export_onnx(build_model("depthnet_b0").eval(), path)
+    return path
+
+
+def station(model, tmp_path, *args, **popen):
+    """The ground station's command line in a subprocess with the recording adapter registered."""
+    (tmp_path / "rec_drone.py").write_text(RECORDER)
+    code = (
+        f"import sys; sys.path.insert(0, {str(tmp_path)!r}); import rec_drone; "
+        "from depthnet.station.cli import main; raise SystemExit(main(sys.argv[1:]))"
+    )
+    argv = [sys.executable, "-c", code, "--model", str(model), "--source", "synthetic"]
+    argv += [
+        "--synthetic-size",
+        SIZE,
+        "--threads",
+        "1",
+        "--log-every",
+        "0",
+        "--summary",
+        str(tmp_path / "s.json"),
+    ]
+    argv += ["--out", str(tmp_path / "out.jsonl"), *map(str, args)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, **popen)
+
+
+def calls(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def test_sim_drone_in_the_loop_map_frame_summary(model, tmp_path):
+    out, summary = tmp_path / "out.jsonl", tmp_path / "summary.json"
+    argv = ["--model", model, "--source", "synthetic", "--synthetic-size", SIZE, "--max-frames", 4]
+    argv += ["--drone", "sim", "--threads", 1, "--log-every", 0, "--out", out, "--summary", summary]
+    assert main([str(a) for a in argv]) == 0
+    s = json.loads(summary.read_text())
+    assert s["landed"] is True and s["setpoints_sent"] > 0 and isinstance(s["interventions"], dict)
+    assert s["max_speed_m_s"] <= 0.5 + 1e-6
+    assert s["live"]["control_frame"] == "map" and s["live"]["exit_action"] == "land"
+    lines = [json.loads(t) for t in out.read_text().splitlines()]
+    assert all(line["control"]["reference"] == "map" and "safety" in line["control"] for line in lines)
+    assert {line["control"]["safety"]["action"] for line in lines} == {"fly"}
+
+
+def test_on_exit_at_the_end_hover_and_takeoff(model, tmp_path):
+    log = tmp_path / "calls.jsonl"
+    p = station(
+        model, tmp_path, "--drone", f"rec:{log}", "--max-frames", 3, "--takeoff", "--takeoff-alt", 1.5
+    )
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err
+    c = [r["call"] for r in calls(log)]
+    assert c[:2] == ["connect", "takeoff"] and calls(log)[1]["altitude"] == 1.5
+    assert "send" in c and c[-2:] == ["land", "close"]
+    sent = [r for r in calls(log) if r["call"] == "send"]
+    flown = [r for r in sent if not r["hold"]]  # before the first frame: holds
+    assert flown and all(r["frame"] == "body" for r in flown)  # no pose in the telemetry: the body frame
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["landed"] is True and s["setpoints_sent"] == len(sent)
+    log.unlink()
+    p = station(model, tmp_path, "--drone", f"rec:{log}", "--max-frames", 2, "--on-exit", "hover")
+    p.communicate(timeout=120)
+    assert p.returncode == 0 and [r["call"] for r in calls(log)][-2:] == ["hover", "close"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_on_exit_runs_on_a_signal(model, tmp_path, sig):
+    log = tmp_path / "calls.jsonl"
+    p = station(model, tmp_path, "--drone", f"rec:{log}", "--max-frames", 100000)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and sum(r["call"] == "send" for r in calls(log)) < 5:
+        time.sleep(0.2)
+    assert p.poll() is None, p.communicate()[1]
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    assert [r["call"] for r in calls(log)][-2:] == ["land", "close"]
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["end_reason"] == "interrupted" and s["landed"] is True
+
+
+def test_on_exit_runs_on_an_error_in_the_loop(model, tmp_path):
+    log = tmp_path / "calls.jsonl"
+    p = station(model, tmp_path, "--drone", f"rec:{log}?fail=3", "--max-frames", 20)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode != 0 and "telemetry link broke" in err
+    assert [r["call"] for r in calls(log)][-2:] == ["land", "close"]
+
+
+def test_flight_options_are_checked(model, tmp_path, capsys):
+    base = ["--model", str(model), "--source", "synthetic", "--max-frames", "1"]
+    assert main([*base, "--takeoff"]) == 2
+    assert "--takeoff and --on-exit need --drone" in capsys.readouterr().err
+    assert main([*base, "--drone", "tello://127.0.0.1", "--on-exit", "hover"]) == 2
+    assert "Tello has no hold mode" in capsys.readouterr().err
+    assert main([*base, "--drone", "warp://x"]) == 2
+    assert "unknown drone scheme 'warp'" in capsys.readouterr().err
