@@ -317,3 +317,24 @@ def test_ground_station_refuses_bad_control_flags(tmp_path, flag, value, message
     r = _cli("ground-station", "--model", str(tmp_path / "none.onnx"), "--source", "synthetic", flag, value)
     assert r.returncode == 2, r.stderr
     assert message in r.stderr and "Traceback" not in r.stderr
+
+
+def test_one_home_of_the_defaults():
+    """configs/control/default.yaml names every controller / safety field with a null value (the
+    dataclass's default), and the ground station's flags default to the same fields."""
+    from dataclasses import fields
+
+    import yaml
+
+    from depthnet.station.cli import build_parser
+
+    doc = yaml.safe_load((ROOT / "configs" / "control" / "default.yaml").read_text())
+    assert set(doc["controller"]) == {f.name for f in fields(ControllerConfig)} | {"preset"}
+    assert set(doc["safety"]) == {f.name for f in fields(SafetyConfig)}
+    assert all(v is None for k, v in doc["controller"].items() if k != "preset")
+    assert all(v is None for v in doc["safety"].values())
+    args = build_parser().parse_args(["--model", "m.onnx", "--source", "synthetic"])
+    assert (args.d_desired, args.k_psi, args.k_p) == (2.0, 1.0, 1.0) == tuple(
+        getattr(ControllerConfig(), n) for n in ("d_desired", "k_psi", "k_p")
+    )
+    assert all(getattr(args, f.name) == getattr(SafetyConfig(), f.name) for f in fields(SafetyConfig))
