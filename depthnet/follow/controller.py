@@ -49,9 +49,19 @@ open): both counters are reset to 0 on every mode switch, so a reacquisition nee
 ``detect_count``, so isolated false positives spread over a long search do not add up to an
 acquisition. In TRACK, a step without a target holds the last position and yaw commands.
 
-Target choice among several detections: the one overlapping the last chosen box best, when its
-IoU >= ``iou_keep`` (0.3); else the highest score. The last box is kept through short misses and
-forgotten when SEARCH begins.
+Target choice among several detections, without a tracker (``follow_ids`` false): the one
+overlapping the last chosen box best, when its IoU >= ``iou_keep`` (0.3); else the one the
+``target`` policy picks (default: the highest score). The last box is kept through short misses
+and forgotten when SEARCH begins.
+
+With a tracker (``follow_ids`` true, `depthnet.follow.tracker`): only boxes with a ``track_id``
+count. The first box the ``target`` policy picks (`depthnet.follow.target`, default
+``nearest``) locks its id, and from then on the target is the box of that id and no other: a
+frame without it is a miss, whatever else is seen, so a lost target ends in SEARCH, never in a
+silent take-over of somebody else. The id stays wanted through SEARCH until it has been unseen
+for more than ``id_memory`` steps (the tracker's ``track_buffer``: its track is gone then); a
+reappearance before that re-acquires it (the same counters as any acquisition); after that the
+policy picks anew (``id=N``: only N, for ever).
 
 A detection without a valid depth (distance None or not finite) is a detection for the
 counters and for the yaw (its bearing comes from the box alone, so the drone keeps facing the
@@ -78,6 +88,7 @@ not defined)::
      "hold": bool, "reference": "map"|"body",
      "psi_c": float, "x_c": float, "y_c": float,
      "target": int|null,            # index into the step's measurements
+     "track_id": int|null,          # the followed track id (with a tracker), also while lost
      "box": [x1, y1, x2, y2]|null, "label": str|null, "score": float|null,
      "psi_r": float|null, "d_xy": float|null, "x_t": float|null, "y_t": float|null,
      "ox": float|null, "oy": float|null,            # o_desired used for p_c
@@ -91,6 +102,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from depthnet.follow.target import parse_target
 from depthnet.follow.types import Measurement, iou, wrap_angle
 
 SEARCH, TRACK = "SEARCH", "TRACK"
@@ -112,6 +124,9 @@ class ControllerConfig:
     search_yaw_deg: float = 45.0  # counter-clockwise rotation per search step
     search_wait_s: float = 2.0  # wait after a search rotation before the next one
     iou_keep: float = 0.3
+    target: str | None = None  # target policy (depthnet.follow.target); None: score, nearest with ids
+    follow_ids: bool = False  # follow one track id (boxes from a tracker)
+    id_memory: int = 30  # steps a lost target's id stays wanted (the tracker's track_buffer)
     frame: str = "map"  # "map": poses from odometry; "body": no odometry, p_d = 0, psi_d = 0
 
     def __post_init__(self) -> None:
@@ -136,6 +151,10 @@ class ControllerConfig:
             raise ValueError("detect_threshold and lost_threshold must be at least 1")
         if self.search_wait_s < 0:
             raise ValueError(f"search_wait_s must be >= 0, got {self.search_wait_s}")
+        if self.id_memory < 0:
+            raise ValueError(f"id_memory must be >= 0, got {self.id_memory}")
+        default = "nearest" if self.follow_ids else "score"
+        self.target = str(parse_target(self.target or default, "controller.target"))
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> ControllerConfig:
@@ -159,6 +178,7 @@ class Command:
     hold: bool = False  # repeats the last setpoint: nothing new was measured
     reference: str = "map"  # the frame of the positions and yaw: "map" or "body" (relative to the drone)
     target: int | None = None  # index into the step's measurements
+    track_id: int | None = None  # the followed track (with a tracker); wanted while lost
     box: tuple[float, float, float, float] | None = None
     label: str | None = None
     score: float | None = None
@@ -188,6 +208,7 @@ class Command:
             "x_c": num(self.p_c[0]),
             "y_c": num(self.p_c[1]),
             "target": self.target,
+            "track_id": self.track_id,
             "box": None if self.box is None else [num(v) for v in self.box],
             "label": self.label,
             "score": num(self.score),
@@ -207,6 +228,7 @@ class TrackingController:
 
     def __init__(self, config: ControllerConfig | None = None) -> None:
         self.config = config or ControllerConfig()
+        self.policy = parse_target(self.config.target, "controller.target")
         self.reset()
 
     def reset(self) -> None:
@@ -219,24 +241,42 @@ class TrackingController:
         self.hold_p: tuple[float, float] | None = None  # SEARCH: position held; TRACK: last p_c
         self.hold_psi: float | None = None  # last yaw command
         self.last_rotation_t: float | None = None
+        self.target_id: int | None = None  # the followed (or wanted) track id
+        self.unseen = 0  # steps since the target id was last seen
 
     # ----------------------------------------------------------------- target choice
     def choose(self, measurements: Sequence[Measurement]) -> int | None:
-        """Index of the target among ``measurements``: the kept one (best IoU with the last box,
-        >= iou_keep), else the highest score (None scores rank lowest); None when empty."""
+        """Index of the target among ``measurements`` (None: none). Without ``follow_ids``: the
+        kept one (best IoU with the last box, >= iou_keep), else the policy's pick (default the
+        highest score). With ``follow_ids``: the box of the followed id, else (no id wanted) the
+        policy's pick among the boxes with a track id."""
         if not measurements:
             return None
+        if self.config.follow_ids:
+            if self.target_id is not None:
+                return next((i for i, m in enumerate(measurements) if m[0].track_id == self.target_id), None)
+            tracked = [i for i, m in enumerate(measurements) if m[0].track_id is not None]
+            pick = self.policy.pick([measurements[i] for i in tracked])
+            return None if pick is None else tracked[pick]
         if self.last_box is not None:
             overlaps = [iou(self.last_box, m[0].box) for m in measurements]
             best = max(range(len(measurements)), key=lambda i: overlaps[i])
             if overlaps[best] >= self.config.iou_keep:
                 return best
+        return self.policy.pick(measurements)
 
-        def score(i: int) -> float:
-            s = measurements[i][0].score
-            return -math.inf if s is None or not math.isfinite(s) else float(s)
-
-        return max(range(len(measurements)), key=score)
+    def _follow(self, measurements: Sequence[Measurement], idx: int | None) -> None:
+        """The id bookkeeping of one step (``follow_ids``): lock the first pick, count the steps
+        the wanted id is unseen, release it after ``id_memory`` of them."""
+        if not self.config.follow_ids:
+            return
+        if idx is not None:
+            self.target_id = measurements[idx][0].track_id
+            self.unseen = 0
+        elif self.target_id is not None:
+            self.unseen += 1
+            if self.unseen > self.config.id_memory:
+                self.target_id, self.unseen = None, 0
 
     # ----------------------------------------------------------------- offset
     def offset_for(self, los: tuple[float, float]) -> tuple[float, float]:
@@ -264,6 +304,7 @@ class TrackingController:
         x_d, y_d, psi_d = (0.0, 0.0, 0.0) if body else (float(v) for v in drone_pose)
         p_d = (x_d, y_d)
         idx = self.choose(measurements)
+        self._follow(measurements, idx)
         seen = idx is not None
         switched = False
 
@@ -307,6 +348,7 @@ class TrackingController:
             psi_c=self.hold_psi,
             p_c=self.hold_p,
             switched=switched,
+            track_id=self.target_id,
             detect_count=self.detect_count,
             not_detect_count=self.not_detect_count,
             **fields,
