@@ -9,6 +9,8 @@ the detections by IoU with an optimal assignment, in two rounds:
 1. the high-score boxes (``score >= high_score``) against every confirmed track, tracked or lost
    (a lost track is one unmatched in earlier frames, kept for ``track_buffer`` frames so that
    a person hidden for a while gets its id back), accepted when IoU >= ``match_iou``;
+   then, with the frame's image, the high-score boxes left against the lost tracks left by
+   appearance alone (below);
 2. the low-score boxes (``low_score <= score < high_score``: partly hidden people, blurred
    frames) against the tracks still unmatched that were tracked in the last frame, accepted when
    IoU >= ``low_match_iou``; low-score boxes never start a track;
@@ -26,6 +28,15 @@ track keeps being predicted with its velocity damped by ``lost_damping`` per fra
 person has most likely stopped being where the motion model would put it), and for matching its
 box is widened by ``lost_grow`` per lost frame (up to twice its size): the longer it is lost,
 the farther from its last place it may reappear.
+
+Appearance (with ``image=`` the frame, BGR or RGB, HxWx3 uint8): each confirmed track keeps a
+colour descriptor of its box, the 8x8 histogram of the chromaticities r = R / (R+G+B),
+g = G / (R+G+B) over the torso region (the middle half of the box's width, 20-55 % of its
+height), averaged over its matches (weight ``appearance_ema`` for the newest). A lost track is
+matched to a box that IoU could not place when the Bhattacharyya distance of their descriptors
+is at most ``appearance_max`` (0: identical, 1: disjoint); this is what brings a person back after
+the drone turned while it was hidden (BoT-SORT fuses a re-identification network's embedding the
+same way; a colour histogram needs no network and tells clothes apart, not faces).
 
 Camera rotation: the tracker works in pixels, so a drone that turns moves every box. With the
 drone's yaw change since the last frame (``camera_yaw_change``, rad, counter-clockwise positive,
@@ -70,6 +81,8 @@ class TrackerConfig:
     track_buffer: int = 30  # frames a lost track is kept
     lost_damping: float = 0.8
     lost_grow: float = 0.05
+    appearance_max: float = 0.3  # Bhattacharyya distance accepted for a lost track (with image=)
+    appearance_ema: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("high_score", "low_score", "new_score", "match_iou", "low_match_iou", "tentative_iou"):
@@ -201,6 +214,7 @@ class Track:
     lost_frames: int = 0
     label: str = "object"
     score: float = 1.0
+    feature: np.ndarray | None = None  # appearance descriptor (with image=)
 
     @classmethod
     def start(cls, det: Detection, score: float) -> Track:
@@ -238,6 +252,34 @@ class Track:
 
     def box(self, grow: float = 1.0) -> np.ndarray:
         return _box(self.mean, grow)
+
+    def remember(self, feature: np.ndarray | None, weight: float) -> None:
+        if feature is None:
+            return
+        self.feature = feature if self.feature is None else (1 - weight) * self.feature + weight * feature
+
+
+def appearance(image: np.ndarray, box: Sequence[float], bins: int = 8) -> np.ndarray | None:
+    """The colour descriptor of a box (module docstring): a normalised ``bins`` x ``bins``
+    chromaticity histogram of its torso region; None when the region has no pixel in the image."""
+    h, w = image.shape[:2]
+    x1, y1, x2, y2 = (float(v) for v in box)
+    bw, bh = x2 - x1, y2 - y1
+    c0, c1 = int(max(0, x1 + 0.25 * bw)), int(min(w, math.ceil(x2 - 0.25 * bw)))
+    r0, r1 = int(max(0, y1 + 0.2 * bh)), int(min(h, math.ceil(y1 + 0.55 * bh)))
+    if c1 <= c0 or r1 <= r0:
+        return None
+    patch = image[r0:r1, c0:c1, :3].reshape(-1, 3).astype(np.float64)
+    total = patch.sum(1) + 1e-6
+    a = np.minimum((patch[:, 0] / total * bins).astype(np.intp), bins - 1)
+    b = np.minimum((patch[:, 1] / total * bins).astype(np.intp), bins - 1)
+    hist = np.bincount(a * bins + b, minlength=bins * bins).astype(np.float64)
+    return hist / hist.sum()
+
+
+def bhattacharyya(p: np.ndarray, q: np.ndarray) -> float:
+    """Bhattacharyya distance sqrt(1 - sum sqrt(p q)) of two normalised histograms, in [0, 1]."""
+    return math.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(p * q)))))
 
 
 def rotation_shift(yaw_change: float, focal: float, cx: float):
@@ -278,10 +320,12 @@ class ByteTracker:
         camera_yaw_change: float | None = None,
         focal: float | None = None,
         cx: float | None = None,
+        image: np.ndarray | None = None,
     ) -> list[Detection]:
         """The frame's detections with ``track_id`` set (same order; module docstring). With the
         drone's yaw change since the last frame (rad), its focal and principal column (px), the
-        predictions are first moved by the camera's rotation."""
+        predictions are first moved by the camera's rotation; with the frame's ``image`` lost
+        tracks are matched by appearance too."""
         cfg = self.config
         self.frame += 1
         out = [replace(d, track_id=None) for d in detections]
@@ -310,6 +354,19 @@ class ByteTracker:
         matched: dict[int, Track] = {}
         for r, c in pairs:
             matched[high[c]] = confirmed[r]
+        features: dict[int, np.ndarray | None] = {}
+        if image is not None:
+            features = {i: appearance(image, detections[i].box) for i in range(len(detections))}
+            lost = [confirmed[r] for r in sorted(left_tracks) if confirmed[r].state == LOST]
+            lost = [t for t in lost if t.feature is not None]
+            cols = [c for c in sorted(left_high) if features[high[c]] is not None]
+            if lost and cols:
+                dist = np.array([[bhattacharyya(t.feature, features[high[c]]) for c in cols] for t in lost])
+                for r, k in zip(*linear_assignment(dist)):
+                    if dist[r, k] <= cfg.appearance_max:
+                        matched[high[cols[k]]] = lost[r]
+                        left_tracks.discard(confirmed.index(lost[r]))
+                        left_high.discard(cols[k])
         # 2. low-score boxes against the tracks tracked in the last frame and unmatched so far
         rest = [confirmed[r] for r in sorted(left_tracks) if confirmed[r].state == TRACKED]
         iou = iou_matrix(np.array([t.box() for t in rest]).reshape(-1, 4), boxes[low])
@@ -325,7 +382,10 @@ class ByteTracker:
 
         seen = set()
         for i, t in matched.items():
+            if t.state == LOST and iou_matrix(t.box(), boxes[i])[0, 0] == 0.0:
+                t.mean[:4], t.mean[4:] = _xywh(detections[i].box), 0.0  # re-found elsewhere: restart there
             t.correct(detections[i], scores[i])
+            t.remember(features.get(i), cfg.appearance_ema)
             seen.add(id(t))
             if t.state == TENTATIVE and t.hits >= cfg.min_hits:
                 t.track_id, self.next_id = self.next_id, self.next_id + 1
@@ -348,6 +408,7 @@ class ByteTracker:
             if scores[i] < cfg.new_score:
                 continue
             t = Track.start(detections[i], scores[i])
+            t.remember(features.get(i), 1.0)
             if cfg.min_hits <= 1:
                 t.track_id, self.next_id, t.state = self.next_id, self.next_id + 1, TRACKED
                 out[i].track_id = t.track_id
@@ -360,7 +421,9 @@ __all__ = [
     "ByteTracker",
     "Track",
     "TrackerConfig",
+    "appearance",
     "assign",
+    "bhattacharyya",
     "iou_matrix",
     "linear_assignment",
     "rotation_shift",

@@ -4,10 +4,14 @@ One control step at simulated time t (`Simulation.step`):
 
 1. render the room and the pedestrian from the drone's camera (`depthnet.synthetic.render_view`):
    RGB frame, true z-depth, the pedestrian's tight box of visible pixels and its pixel mask;
-2. boxes: the pedestrian's true box labelled ``person`` (score 1), or a YOLO detector's boxes
+2. boxes: every person's true box of visible pixels labelled ``person`` (score 1; the pedestrian
+   and the bystanders of ``people``, `depthnet.sim.people`), perturbed as a detector would by
+   ``boxes`` (jitter, misses, false boxes), or a YOLO detector's boxes
    (`depthnet.runtime.detector.YoloDetector`) when one is given; then the detection events of the
-   scenario: a box dropped at random with probability ``detection.drop_prob`` (one draw per
+   scenario: the boxes dropped at random with probability ``detection.drop_prob`` (one draw per
    step, seeded), and no box at all during ``detection.blackouts`` (the target lost: hidden);
+   then the tracker's ids (``tracker``, `depthnet.follow.tracker`; null: none, the controller
+   chooses by IoU with its last box as without a tracker);
 3. depth: the true depth (``oracle``) or a network's (`ModelDepth`: a checkpoint or ONNX model
    from `depthnet.runtime.loader.load_deploy_model`, the correction D_c = c_o + c_s D applied as
    the ground station does);
@@ -51,8 +55,10 @@ from depthnet.distance import BOX_METHODS, box_distance
 from depthnet.follow.controller import ControllerConfig, TrackingController
 from depthnet.follow.correction import resolve_correction
 from depthnet.follow.measure import measure_boxes
+from depthnet.follow.tracker import TrackerConfig
 from depthnet.follow.types import Detection
 from depthnet.sim.drone import Disturbance, DisturbanceConfig, Drone, DroneConfig
+from depthnet.sim.people import BoxNoiseConfig, People
 from depthnet.sim.world import PedestrianConfig, RoomConfig, World
 from depthnet.synthetic import CameraPose, render_view
 
@@ -77,11 +83,15 @@ class DetectionConfig:
         return any(a <= t < b for a, b in self.blackouts)
 
 
-def _controller_config(value: Any) -> ControllerConfig:
-    """A ControllerConfig from one, or from a mapping with an optional ``preset`` name."""
+def _controller_config(value: Any, tracker: TrackerConfig | None = None) -> ControllerConfig:
+    """A ControllerConfig from one, or from a mapping with an optional ``preset`` name; with a
+    tracker the controller follows track ids, wanted for the tracker's ``track_buffer`` steps."""
     if isinstance(value, ControllerConfig):
         return value
     d = dict(value or {})
+    if tracker is not None:
+        d.setdefault("follow_ids", True)
+        d.setdefault("id_memory", tracker.track_buffer)
     preset = d.pop("preset", "default")
     if isinstance(d.get("offset"), (list, tuple)):
         d["offset"] = tuple(d["offset"])
@@ -109,6 +119,9 @@ class SimConfig:
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     detection: DetectionConfig = field(default_factory=DetectionConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    people: list[dict[str, Any]] = field(default_factory=list)  # bystanders (depthnet.sim.people)
+    boxes: BoxNoiseConfig = field(default_factory=BoxNoiseConfig)
+    tracker: TrackerConfig | None = field(default_factory=TrackerConfig)
 
     _NESTED = {
         "room": RoomConfig,
@@ -116,6 +129,8 @@ class SimConfig:
         "drone": DroneConfig,
         "disturbance": DisturbanceConfig,
         "detection": DetectionConfig,
+        "boxes": BoxNoiseConfig,
+        "tracker": TrackerConfig,
     }
 
     def __post_init__(self) -> None:
@@ -128,9 +143,9 @@ class SimConfig:
         self.image_size = tuple(int(v) for v in self.image_size)
         for key, cls in self._NESTED.items():
             value = getattr(self, key)
-            if not isinstance(value, cls):
+            if not isinstance(value, cls) and not (key == "tracker" and value is None):
                 setattr(self, key, _build(cls, value, key))
-        self.controller = _controller_config(self.controller)
+        self.controller = _controller_config(self.controller, self.tracker)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], **overrides: Any) -> SimConfig:
@@ -200,7 +215,7 @@ class Simulation:
         detector: Any = None,
     ) -> None:
         self.cfg = cfg
-        world_ss, drop_ss, gust_ss = np.random.SeedSequence(int(cfg.seed)).spawn(3)
+        world_ss, drop_ss, gust_ss, people_ss = np.random.SeedSequence(int(cfg.seed)).spawn(4)
         self.world = World(cfg.room, cfg.pedestrian, seed=world_ss, face=cfg.drone.start)
         self.drone = Drone(
             cfg.drone,
@@ -209,6 +224,8 @@ class Simulation:
             cfg.physics_dt_s,
         )
         self.controller = TrackingController(cfg.controller)
+        self.people = People(cfg.people, cfg.room, cfg.boxes, cfg.tracker, people_ss, face=cfg.drone.start)
+        self.observers: list[Any] = []  # each gets observe(self, rec, step) (depthnet.record, depthnet.view)
         self.drop_rng = np.random.default_rng(drop_ss)
         self.depth = depth if depth is not None else OracleDepth()
         self.detector = detector
@@ -220,7 +237,7 @@ class Simulation:
         cfg, (x, y, yaw) = self.cfg, self.drone.pose
         pose = CameraPose(x, y, cfg.drone.height, math.degrees(yaw), cfg.drone.pitch_down_deg)
         h, w = cfg.image_size
-        people = [self.world.person(self.t)]
+        people = [self.world.person(self.t), *self.people.persons(self.t)]
         rgb, depth, meta = render_view(
             self.world.scene, pose, h, w, people=people, focal=cfg.focal_px, with_instance=True
         )
@@ -263,19 +280,19 @@ class Simulation:
         truth = self.true_box(meta)
 
         t0 = time.perf_counter()
-        if self.detector is not None:
-            dets = list(self.detector.detect(frame))
-        else:
-            dets = [Detection(tuple(truth), "person", 1.0)] if truth is not None else []
+        dets, who, _ = self.people.boxes(meta, frame, self.detector, cfg.detection.min_box_px)
         hidden = cfg.detection.hidden(t)
         dropped = bool(self.drop_rng.random() < cfg.detection.drop_prob) and bool(dets) and not hidden
-        seen = [] if hidden or dropped else dets
+        seen, who = ([], []) if hidden or dropped else (dets, who)
+        seen = self.people.track(seen, yaw, meta, frame)
         t1 = time.perf_counter()
         depth = self.depth(frame, true_depth)
         t2 = time.perf_counter()
-        measurements = [m for m in self.measure(depth, seen, float(meta["fx"])) if m.bearing is not None]
-        cmd = self.controller.step(t, (x, y, yaw), measurements)
+        measured = self.measure(depth, seen, float(meta["fx"]))
+        index = [i for i, m in enumerate(measured) if m.bearing is not None]
+        cmd = self.controller.step(t, (x, y, yaw), [measured[i] for i in index])
         t3 = time.perf_counter()
+        target = None if cmd.target is None else index[cmd.target]
 
         latency = t3 - t0
         if cfg.timing == "fixed":  # the command acts at once, for one control period
@@ -300,6 +317,9 @@ class Simulation:
             "detect_count": cmd.detect_count,
             "not_detect_count": cmd.not_detect_count,
             "detections": len(dets),
+            "track_id": cmd.track_id,
+            "target_person": None if target is None else who[target],
+            "people": [[_r(p["x"]), _r(p["y"])] for p in meta["people"][1:]],
             "hidden": hidden,
             "dropped": dropped,
             "box": None if cmd.box is None else [_r(v, 2) for v in cmd.box],
@@ -321,6 +341,11 @@ class Simulation:
             "control_ms": _r(1e3 * (t3 - t2), 3),
             "latency_ms": _r(1e3 * latency, 3),
         }
+        if self.observers:
+            step = {"frame": frame, "depth": depth, "detections": seen, "measurements": measured}
+            step.update(meta=meta, command=cmd, target=target, pose=(x, y, cfg.drone.height, yaw))
+            for o in self.observers:
+                o.observe(self, rec, step)
         self.k += 1
         # fixed timing: t = k * period, free of the rounding a running sum accumulates
         self.t = self.k * cfg.control_period_s if cfg.timing == "fixed" else self.t + dt

@@ -16,7 +16,9 @@ where a quantity is undefined, e.g. no settling):
 - ``estimate_error_m``: mean |estimated - true distance| over the TRACK steps that have both
   (the estimate of the chosen box, the truth of the pedestrian's box: the paper's comparison
   with its ZED camera, the true depth standing in for the ZED);
-- ``mode_switches``: every SEARCH <-> TRACK switch; ``lost_episodes``: TRACK -> SEARCH switches.
+- ``mode_switches``: every SEARCH <-> TRACK switch; ``lost_episodes``: TRACK -> SEARCH switches;
+- ``identity_switches``, ``wrong_target_s``, ``target_reacquired``: whom the drone followed
+  (`depthnet.sim.people.identity_summary`).
 
 The steady window runs from the settling time to the end when the run settles, else over the
 second half of the time after acquisition (``steady_window`` says which, ``steady_from_s``
@@ -36,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from depthnet.follow.controller import SEARCH, TRACK, ControllerConfig
+from depthnet.sim.people import identity_summary
 
 SUMMARY_KEYS = (
     "time_to_acquire_s",
@@ -160,4 +163,5 @@ def summarize(
         "control_ms_mean": _f(_mean([r["control_ms"] for r in trace]), 3),
         "latency_ms_mean": _f(_mean([r["latency_ms"] for r in trace]), 3),
     }
+    summary.update(identity_summary(trace))  # identity_switches, wrong_target_s, target_reacquired
     return summary
