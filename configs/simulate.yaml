@@ -20,6 +20,11 @@ detector_conf: 0.25
 detector_classes: [0]    # COCO person
 timing: fixed            # fixed: sim.control_period_s per step (reproducible) | measured: the wall time of detector + depth + read-out + control
 seed: 0                  # room appearance, random detection drops, gusts
+# --- people, tracking, live view and records (docs/tracking.md, docs/flying.md) ---
+target: nearest          # whom to follow: nearest | largest | center | score | id=N (the ground station's --target)
+boxes: true              # true: the renderer's boxes | perturbed: jitter, misses, false boxes (depthnet.sim.people)
+view: null               # HOST:PORT: serve the Foxglove live view while it runs
+record: null             # FILE.mcap: record the run (replay: depthnet replay FILE.mcap)
 figures: true            # PNG + PDF figures (needs matplotlib)
 out_dir: null            # default: the hydra run dir
 

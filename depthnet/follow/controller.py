@@ -55,8 +55,9 @@ overlapping the last chosen box best, when its IoU >= ``iou_keep`` (0.3); else t
 and forgotten when SEARCH begins.
 
 With a tracker (``follow_ids`` true, `depthnet.follow.tracker`): only boxes with a ``track_id``
-count. The first box the ``target`` policy picks (`depthnet.follow.target`, default
-``nearest``) locks its id, and from then on the target is the box of that id and no other: a
+count. In SEARCH the ``target`` policy (`depthnet.follow.target`, default ``nearest``) picks
+one, the id picked in the last step first while it is seen; the acquisition (SEARCH -> TRACK)
+locks the id of its pick, and from then on the target is the box of that id and no other: a
 frame without it is a miss, whatever else is seen, so a lost target ends in SEARCH, never in a
 silent take-over of somebody else. The id stays wanted through SEARCH until it has been unseen
 for more than ``id_memory`` steps (the tracker's ``track_buffer``: its track is gone then); a
@@ -241,7 +242,8 @@ class TrackingController:
         self.hold_p: tuple[float, float] | None = None  # SEARCH: position held; TRACK: last p_c
         self.hold_psi: float | None = None  # last yaw command
         self.last_rotation_t: float | None = None
-        self.target_id: int | None = None  # the followed (or wanted) track id
+        self.target_id: int | None = None  # the followed (or wanted) track id, locked at acquisition
+        self.candidate_id: int | None = None  # SEARCH without a wanted id: the last step's pick
         self.unseen = 0  # steps since the target id was last seen
 
     # ----------------------------------------------------------------- target choice
@@ -256,6 +258,10 @@ class TrackingController:
             if self.target_id is not None:
                 return next((i for i, m in enumerate(measurements) if m[0].track_id == self.target_id), None)
             tracked = [i for i, m in enumerate(measurements) if m[0].track_id is not None]
+            if self.candidate_id is not None:
+                same = [i for i in tracked if measurements[i][0].track_id == self.candidate_id]
+                if same:
+                    return same[0]
             pick = self.policy.pick([measurements[i] for i in tracked])
             return None if pick is None else tracked[pick]
         if self.last_box is not None:
@@ -266,14 +272,15 @@ class TrackingController:
         return self.policy.pick(measurements)
 
     def _follow(self, measurements: Sequence[Measurement], idx: int | None) -> None:
-        """The id bookkeeping of one step (``follow_ids``): lock the first pick, count the steps
-        the wanted id is unseen, release it after ``id_memory`` of them."""
+        """The id bookkeeping of one step (``follow_ids``): remember the pick of a SEARCH without
+        a wanted id, count the steps the wanted id is unseen, release it after ``id_memory``."""
         if not self.config.follow_ids:
             return
-        if idx is not None:
-            self.target_id = measurements[idx][0].track_id
+        if self.target_id is None:
+            self.candidate_id = None if idx is None else measurements[idx][0].track_id
+        elif idx is not None:
             self.unseen = 0
-        elif self.target_id is not None:
+        else:
             self.unseen += 1
             if self.unseen > self.config.id_memory:
                 self.target_id, self.unseen = None, 0
@@ -318,6 +325,8 @@ class TrackingController:
             if seen and self.detect_count >= cfg.detect_threshold:
                 self._enter(TRACK, p_d, psi_d)
                 switched = True
+                if cfg.follow_ids:  # acquisition: the id is locked from here on
+                    self.target_id, self.candidate_id, self.unseen = measurements[idx][0].track_id, None, 0
             elif not seen and self.not_detect_count >= cfg.lost_threshold:
                 self.detect_count = self.not_detect_count = 0  # evidence expires
         elif not seen and self.not_detect_count >= cfg.lost_threshold:

@@ -16,8 +16,14 @@ the detections by IoU with an optimal assignment, in two rounds:
    IoU >= ``low_match_iou``; low-score boxes never start a track;
 3. the tentative tracks (seen once) against the high-score boxes left, IoU >= ``tentative_iou``;
    a tentative track unmatched is dropped, one matched ``min_hits`` times is confirmed and gets
-   its id;
+   its id (the tracks of the first frame are confirmed at once, as in ByteTrack);
 4. a high-score box still unmatched with ``score >= new_score`` starts a tentative track.
+
+Two gates refuse an IoU pair whatever its overlap: a box whose height differs from the track's
+predicted one by more than ``max_scale_change`` times (a small false box inside a person's, a
+near person's box over a far one's), and, with the image, one of another appearance (below).
+After matching, a lost track that overlaps a tracked one by IoU >= ``duplicate_iou`` is a
+duplicate of the same object: the younger of the two is dropped (ByteTrack's rule).
 
 A box without a score (the simulator's true boxes, a boxes file without scores) counts as
 score 1. Track ids are 1, 2, 3, ... in order of confirmation and never reused.
@@ -31,8 +37,10 @@ the farther from its last place it may reappear.
 
 Appearance (with ``image=`` the frame, BGR or RGB, HxWx3 uint8): each confirmed track keeps a
 colour descriptor of its box, the 8x8 histogram of the chromaticities r = R / (R+G+B),
-g = G / (R+G+B) over the torso region (the middle half of the box's width, 20-55 % of its
-height), averaged over its matches (weight ``appearance_ema`` for the newest). A lost track is
+g = G / (R+G+B), over the torso region (the middle half of the box's width, 20-55 % of its
+height), averaged over its matches (weight ``appearance_ema`` for the newest). An IoU pair
+whose descriptors are farther apart than ``appearance_gate`` is refused (the box of a nearer
+person who walked in front of a hidden one overlaps the hidden one's prediction). A lost track is
 matched to a box that IoU could not place when the Bhattacharyya distance of their descriptors
 is at most ``appearance_max`` (0: identical, 1: disjoint); this is what brings a person back after
 the drone turned while it was hidden (BoT-SORT fuses a re-identification network's embedding the
@@ -83,6 +91,9 @@ class TrackerConfig:
     lost_grow: float = 0.05
     appearance_max: float = 0.3  # Bhattacharyya distance accepted for a lost track (with image=)
     appearance_ema: float = 0.2
+    appearance_gate: float = 0.7  # Bhattacharyya distance above which an IoU pair is refused
+    max_scale_change: float = 1.6  # box height ratio above which an IoU pair is refused
+    duplicate_iou: float = 0.7
 
     def __post_init__(self) -> None:
         for name in ("high_score", "low_score", "new_score", "match_iou", "low_match_iou", "tentative_iou"):
@@ -202,7 +213,7 @@ def _box(state: np.ndarray, grow: float = 1.0) -> np.ndarray:
     return np.array([cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0])
 
 
-@dataclass
+@dataclass(eq=False)
 class Track:
     """One tracked object: its Kalman state (cx, cy, w, h and their per-frame velocities)."""
 
@@ -348,15 +359,33 @@ class ByteTracker:
         def grow(t: Track) -> float:
             return min(2.0, 1.0 + cfg.lost_grow * t.lost_frames)
 
+        features: dict[int, np.ndarray | None] = {}
+        if image is not None:
+            features = {i: appearance(image, d.box) for i, d in enumerate(detections)}
+
+        def gated(tracks: list[Track], cols: list[int], grown: bool = False) -> np.ndarray:
+            rows = np.array([t.box(grow(t) if grown else 1.0) for t in tracks]).reshape(-1, 4)
+            iou = iou_matrix(rows, boxes[cols])
+            if iou.size:
+                th = np.maximum(rows[:, 3] - rows[:, 1], 1e-3)[:, None]
+                dh = np.maximum(boxes[cols, 3] - boxes[cols, 1], 1e-3)[None, :]
+                grown_h = np.array([grow(t) if grown else 1.0 for t in tracks])[:, None]
+                ratio = np.maximum(th / grown_h / dh, dh * grown_h / th)
+                iou[ratio > cfg.max_scale_change] = 0.0
+            for r, t in enumerate(tracks):
+                for k, i in enumerate(cols):
+                    f = features.get(i)
+                    if iou[r, k] > 0 and t.feature is not None and f is not None:
+                        if bhattacharyya(t.feature, f) > cfg.appearance_gate:
+                            iou[r, k] = 0.0
+            return iou
+
         # 1. high-score boxes against confirmed tracks (tracked and lost)
-        iou = iou_matrix(np.array([t.box(grow(t)) for t in confirmed]).reshape(-1, 4), boxes[high])
-        pairs, left_tracks, left_high = _match(iou, cfg.match_iou)
+        pairs, left_tracks, left_high = _match(gated(confirmed, high, grown=True), cfg.match_iou)
         matched: dict[int, Track] = {}
         for r, c in pairs:
             matched[high[c]] = confirmed[r]
-        features: dict[int, np.ndarray | None] = {}
         if image is not None:
-            features = {i: appearance(image, detections[i].box) for i in range(len(detections))}
             lost = [confirmed[r] for r in sorted(left_tracks) if confirmed[r].state == LOST]
             lost = [t for t in lost if t.feature is not None]
             cols = [c for c in sorted(left_high) if features[high[c]] is not None]
@@ -369,8 +398,7 @@ class ByteTracker:
                         left_high.discard(cols[k])
         # 2. low-score boxes against the tracks tracked in the last frame and unmatched so far
         rest = [confirmed[r] for r in sorted(left_tracks) if confirmed[r].state == TRACKED]
-        iou = iou_matrix(np.array([t.box() for t in rest]).reshape(-1, 4), boxes[low])
-        pairs, _, _ = _match(iou, cfg.low_match_iou)
+        pairs, _, _ = _match(gated(rest, low), cfg.low_match_iou)
         for r, c in pairs:
             matched[low[c]] = rest[r]
         # 3. tentative tracks against the high-score boxes left
@@ -409,12 +437,30 @@ class ByteTracker:
                 continue
             t = Track.start(detections[i], scores[i])
             t.remember(features.get(i), 1.0)
-            if cfg.min_hits <= 1:
+            if cfg.min_hits <= 1 or self.frame == 1:  # the first frame's boxes are confirmed at once
                 t.track_id, self.next_id, t.state = self.next_id, self.next_id + 1, TRACKED
                 out[i].track_id = t.track_id
             kept.append(t)
-        self.tracks = kept
+        self.tracks = self._without_duplicates(kept, out)
         return out
+
+    def _without_duplicates(self, tracks: list[Track], out: list[Detection]) -> list[Track]:
+        """Drop the younger of a tracked / lost pair overlapping by IoU >= duplicate_iou (its id
+        leaves the frame's boxes too)."""
+        tracked = [t for t in tracks if t.state == TRACKED]
+        lost = [t for t in tracks if t.state == LOST]
+        if not tracked or not lost:
+            return tracks
+        iou = iou_matrix(np.array([t.box() for t in tracked]), np.array([t.box() for t in lost]))
+        drop = set()
+        for r, c in zip(*np.nonzero(iou >= self.config.duplicate_iou)):
+            a, b = tracked[r], lost[c]
+            drop.add(id(a) if a.track_id > b.track_id else id(b))  # ids grow with age
+        gone = {t.track_id for t in tracks if id(t) in drop}
+        for d in out:
+            if d.track_id in gone:
+                d.track_id = None
+        return [t for t in tracks if id(t) not in drop]
 
 
 __all__ = [

@@ -28,6 +28,7 @@ from depthnet.calibration import LinearCorrection
 from depthnet.sim.figures import write_figures
 from depthnet.sim.loop import ModelDepth, OracleDepth, SimConfig, Simulation
 from depthnet.sim.metrics import settle_distance, summarize
+from depthnet.sim.people import with_boxes
 
 DEPTH_SOURCES = ("oracle", "model")
 
@@ -47,13 +48,16 @@ def sim_config(cfg: Any) -> SimConfig:
     """The `SimConfig` of a composed simulate config: the ``sim`` node plus the top-level
     ``seed``, ``timing``, ``readout`` and ``controller`` (null controller keys: the preset's)."""
     controller = {k: v for k, v in (_plain(cfg.controller) or {}).items() if v is not None}
-    return SimConfig.from_dict(
+    if cfg.get("target") is not None:
+        controller.setdefault("target", str(cfg.target))
+    sim = SimConfig.from_dict(
         _plain(cfg.sim),
         seed=int(cfg.seed),
         timing=str(cfg.timing),
         readout=str(cfg.readout),
         controller=controller,
     )
+    return with_boxes(sim, cfg.get("boxes", True))
 
 
 def depth_source(cfg: Any):

@@ -16,13 +16,15 @@ its boxes are used instead and matched to the people by IoU >= 0.5 (for the metr
 The detector model (``boxes``; `BoxNoiseConfig.preset("perturbed")`): every edge jittered by
 N(0, ``jitter`` x box height), each box missed with probability ``miss_prob`` (on top of the
 scenario's frame drops, ``detection.drop_prob``), Poisson(``false_positives``) false boxes per
-frame of a person's shape anywhere in the frame, and scores 0.9 - |N(0, ``score_sigma``)| times
+frame of a person's shape anywhere in the frame, whole frames dropped with probability 0.1, and scores 0.9 - |N(0, ``score_sigma``)| times
 the visible fraction (a partly hidden person scores low: the tracker's second association).
 Without noise the true boxes score 1, as before.
 
 The metrics (`identity_summary`, merged into the run's summary): ``identity_switches`` (the
-followed track id or the person under it changes between two followed steps of one TRACK
-phase), ``wrong_target_s`` (simulated time spent following somebody else, or a false box),
+followed track id, or the person under it, changes from one followed step to the next within
+a TRACK phase; a false box under the track is not a person and counts in ``false_box_s``),
+``wrong_target_s`` (simulated time spent following another person), ``false_box_s`` (time
+spent following a false box: the target's track matched to a false positive over it),
 ``target_reacquired`` (None: the target was never lost, 3 steps in a row not followed, after it
 was first followed; True: it was lost and followed again; False: lost at the end of the run).
 """
@@ -43,6 +45,7 @@ from depthnet.sim.world import PedestrianConfig, PedestrianPath
 from depthnet.synthetic import pedestrian
 
 PERSON_ASPECT = 0.29  # width / height of a person facing the camera (0.50 m / 1.70 m)
+PERTURBED_DROP = 0.1
 PRESETS = {
     "true": {},
     "perturbed": {"jitter": 0.03, "miss_prob": 0.1, "false_positives": 0.3, "score_sigma": 0.1},
@@ -79,6 +82,19 @@ class BoxNoiseConfig:
             raise ValueError(f"boxes must be one of {sorted(PRESETS)}, got {name!r}")
         d = {f.name: getattr(base, f.name) for f in fields(cls)} if base is not None else {}
         return cls(**{**d, **PRESETS[name]})
+
+
+def with_boxes(sim: Any, boxes: Any) -> Any:
+    """The `SimConfig` with the top-level ``boxes`` key applied: ``true`` (or True) keeps the
+    scenario's boxes, ``perturbed`` the detector model of PRESETS over them and frames dropped
+    whole with probability ``PERTURBED_DROP`` at least (the scenario's ``detection.drop_prob``)."""
+    name = "true" if boxes is True or boxes is None else str(boxes).lower()
+    if name not in PRESETS:
+        raise ValueError(f"boxes: expected one of {sorted(PRESETS)}, got {boxes!r}")
+    if name != "true":
+        sim.boxes = BoxNoiseConfig.preset(name, sim.boxes)
+        sim.detection.drop_prob = max(sim.detection.drop_prob, PERTURBED_DROP)
+    return sim
 
 
 def visible_boxes(meta: dict[str, Any], n: int, min_box_px: int, min_visible: float) -> list:
@@ -206,19 +222,21 @@ def identity_summary(trace: Sequence[dict[str, Any]], lost_steps: int = 3) -> di
     """``identity_switches``, ``wrong_target_s``, ``target_reacquired`` (module docstring) from
     the trace's ``mode``, ``track_id``, ``target_person`` (None: nobody followed) and ``dt``; the
     target counts as lost after ``lost_steps`` steps in a row without following it."""
-    switches, wrong, last = 0, 0.0, None
+    switches, wrong, false, last = 0, 0.0, 0.0, None
     followed, gap = False, 0
     reacquired: bool | None = None
     for r in trace:
         who = r.get("target_person")
         if r["mode"] != TRACK:
             last = None
-        elif who is not None:
+        elif who is not None and who >= 0:
             key = (r.get("track_id"), who)
             switches += last is not None and key != last
             last = key
-        if who is not None and who != 0:
+        if who is not None and who > 0:
             wrong += float(r["dt"])
+        elif who is not None and who < 0:
+            false += float(r["dt"])
         if who == 0:
             if followed and gap >= lost_steps:
                 reacquired = True
@@ -230,8 +248,17 @@ def identity_summary(trace: Sequence[dict[str, Any]], lost_steps: int = 3) -> di
     return {
         "identity_switches": int(switches),
         "wrong_target_s": round(wrong, 4),
+        "false_box_s": round(false, 4),
         "target_reacquired": reacquired,
     }
 
 
-__all__ = ["PRESETS", "BoxNoiseConfig", "People", "identity_summary", "match_people", "visible_boxes"]
+__all__ = [
+    "PRESETS",
+    "BoxNoiseConfig",
+    "People",
+    "identity_summary",
+    "match_people",
+    "visible_boxes",
+    "with_boxes",
+]
