@@ -56,6 +56,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "export": ("torch", "hydra", "omegaconf", "onnx", "onnxscript", "safetensors"),
     "openvino": ("openvino", "nncf"),
     "plots": ("matplotlib",),
+    "view": ("foxglove", "mcap", "mcap_ros2"),
 }
 
 _PACKAGE = Path(__file__).resolve().parent
@@ -124,6 +125,19 @@ def _train(train: Callable[..., Any], cfg: Any) -> None:
     finally:
         if staged is not None and staged.is_dir():
             shutil.rmtree(staged, ignore_errors=True)
+
+
+def _simulate(simulate: Callable[[Any], Any], cfg: Any) -> None:
+    """Exit 2 on a bad scenario, target, view address or record path (before the run), 130 on
+    Ctrl-C / SIGTERM (the record, if any, is finished)."""
+    try:
+        simulate(cfg)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        raise SystemExit(130) from None
 
 
 def _evaluate(evaluate: Callable[[Any], Any], cfg: Any) -> None:
@@ -272,6 +286,12 @@ COMMANDS: dict[str, Command] = {
         config="simulate",
         job="simulate",
         example="depthnet simulate sim=walking depth=oracle hydra.run.dir=runs/sim",
+        glue=_simulate,
+    ),
+    "replay": Command(
+        "re-run tracker, read-out and controller on a flight record (.mcap) and compare the commands",
+        "depthnet.record.replay:main",
+        ("view",),
     ),
 }
 

@@ -154,8 +154,8 @@ def test_wheel_ships_the_package_and_the_configs(wheel):
 def test_extras_match_the_command_line(wheel):
     reqs = requirements(wheel_metadata(wheel)[1])
     assert reqs[None] == BASE_DEPENDENCIES  # what the ONNX ground station needs, no torch
-    assert reqs["all"] == {"depthnet[export,openvino,plots,train]"}
-    assert {"pytest", "transformers", "ruff"} <= reqs["dev"]
+    assert reqs["all"] == {"depthnet[export,openvino,plots,train,view]"}
+    assert {"pytest", "transformers", "ruff", "websockets"} <= reqs["dev"]
     providers = importlib.metadata.packages_distributions()
     for extra, modules in EXTRAS.items():
         listed = reqs[extra]

@@ -25,9 +25,11 @@ from pathlib import Path
 from typing import Any
 
 from depthnet.calibration import LinearCorrection
+from depthnet.record.session import sigterm_as_interrupt
 from depthnet.sim.figures import write_figures
 from depthnet.sim.loop import ModelDepth, OracleDepth, SimConfig, Simulation
 from depthnet.sim.metrics import settle_distance, summarize
+from depthnet.sim.observe import close_observers, open_observers
 from depthnet.sim.people import with_boxes
 
 DEPTH_SOURCES = ("oracle", "model")
@@ -101,11 +103,15 @@ def simulate(
     detector=None,
     figures: bool = True,
     echo: Callable[[str], None] = print,
+    record: str | None = None,
+    view: str | None = None,
 ) -> dict[str, Any]:
-    """Run one scenario and write trace.jsonl, summary.json and the figures into ``out_dir``."""
+    """Run one scenario and write trace.jsonl, summary.json and the figures into ``out_dir``;
+    ``record``: also FILE.mcap (finished after Ctrl-C / SIGTERM too), ``view``: serve HOST:PORT."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sim = Simulation(sim_cfg, depth=depth, detector=detector)
+    observers = open_observers(sim, record=record, view=view, echo=echo) if record or view else []
     echo(
         f"[simulate] scenario {sim_cfg.name}: {sim_cfg.duration_s:g} s at {sim_cfg.image_size[0]}x"
         f"{sim_cfg.image_size[1]}, depth {sim.depth.name}, boxes "
@@ -113,8 +119,22 @@ def simulate(
         f"{sim_cfg.timing}, seed {sim_cfg.seed}"
     )
     wall = time.perf_counter()
-    with open(out_dir / "trace.jsonl", "w") as f:
-        trace = sim.run(on_step=lambda rec: f.write(json.dumps(rec) + "\n"))
+    trace: list[dict[str, Any]] = []
+
+    def on_step(rec: dict[str, Any]) -> None:
+        trace.append(rec)
+        f.write(json.dumps(rec) + "\n")
+
+    try:
+        with sigterm_as_interrupt(), open(out_dir / "trace.jsonl", "w") as f:
+            sim.run(on_step=on_step)
+    except KeyboardInterrupt:  # the record is finished with what ran
+        partial = summarize(trace, settle_distance(sim_cfg.controller)) if trace else {}
+        close_observers(observers, {**partial, "interrupted": True})
+        raise
+    except BaseException:
+        close_observers(observers, {"failed": True, "steps": len(trace)})
+        raise
     wall = time.perf_counter() - wall
     summary = summarize(trace, settle_distance(sim_cfg.controller))
     summary.update(
@@ -131,6 +151,9 @@ def simulate(
     )
     room = {"size": list(sim_cfg.room.size), "furniture": list(sim_cfg.room.furniture)}
     summary["figures"] = write_figures(trace, summary, room, out_dir / "figures") if figures else {}
+    if record:
+        summary["record"] = str(record)
+    close_observers(observers, summary)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
@@ -155,6 +178,8 @@ def main(cfg: Any) -> dict[str, Any]:
         depth=depth_source(cfg),
         detector=detector_for(cfg),
         figures=bool(cfg.figures),
+        record=cfg.get("record"),
+        view=cfg.get("view"),
     )
     print(json.dumps({k: v for k, v in summary.items() if k != "figures"}, indent=2))
     for name, paths in summary["figures"].items():

@@ -343,7 +343,7 @@ class Simulation:
         }
         if self.observers:
             step = {"frame": frame, "depth": depth, "detections": seen, "measurements": measured}
-            step.update(meta=meta, command=cmd, target=target, pose=(x, y, cfg.drone.height, yaw))
+            step.update(t=t, meta=meta, command=cmd, target=target, pose=(x, y, cfg.drone.height, yaw))
             for o in self.observers:
                 o.observe(self, rec, step)
         self.k += 1
