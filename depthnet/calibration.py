@@ -54,8 +54,8 @@ import yaml
 
 from depthnet import plots
 from depthnet.config_checks import ConfigError, output_path
-from depthnet.files import write_text_atomic
 from depthnet.errors import error_line
+from depthnet.files import write_text_atomic
 from depthnet.logs import logging_to
 
 log = logging.getLogger("depthnet.calibration")  # also when run as __main__ (python -m)

@@ -58,6 +58,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "openvino": ("openvino", "nncf"),
     "plots": ("matplotlib",),
     "drone": ("pymavlink", "av"),
+    "view": ("foxglove", "mcap", "mcap_ros2"),
 }
 
 _PACKAGE = Path(__file__).resolve().parent
@@ -122,6 +123,16 @@ def _train(train: Callable[..., Any], cfg: Any) -> None:
     finally:
         if staged is not None and staged.is_dir():
             shutil.rmtree(staged, ignore_errors=True)
+
+
+def _simulate(simulate: Callable[[Any], Any], cfg: Any) -> None:
+    """Exit 130 on Ctrl-C / SIGTERM (the record, if any, is finished); a bad scenario, target,
+    view address or record path is a ValueError before the run, reported by the error boundary."""
+    try:
+        simulate(cfg)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        raise SystemExit(130) from None
 
 
 def _evaluate(evaluate: Callable[[Any], Any], cfg: Any) -> None:
@@ -256,6 +267,12 @@ COMMANDS: dict[str, Command] = {
         config="simulate",
         job="simulate",
         example="depthnet simulate sim=walking depth=oracle hydra.run.dir=runs/sim",
+        glue=_simulate,
+    ),
+    "replay": Command(
+        "re-run tracker, read-out and controller on a flight record (.mcap) and compare the commands",
+        "depthnet.record.replay:main",
+        ("view",),
     ),
 }
 

@@ -334,7 +334,9 @@ def test_one_home_of_the_defaults():
     assert all(v is None for k, v in doc["controller"].items() if k != "preset")
     assert all(v is None for v in doc["safety"].values())
     args = build_parser().parse_args(["--model", "m.onnx", "--source", "synthetic"])
-    assert (args.d_desired, args.k_psi, args.k_p) == (2.0, 1.0, 1.0) == tuple(
-        getattr(ControllerConfig(), n) for n in ("d_desired", "k_psi", "k_p")
+    assert (
+        (args.d_desired, args.k_psi, args.k_p)
+        == (2.0, 1.0, 1.0)
+        == tuple(getattr(ControllerConfig(), n) for n in ("d_desired", "k_psi", "k_p"))
     )
     assert all(getattr(args, f.name) == getattr(SafetyConfig(), f.name) for f in fields(SafetyConfig))

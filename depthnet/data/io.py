@@ -21,8 +21,8 @@ import numpy as np
 import torch
 
 from depthnet.camera import depth_to_mm_uint16
-from depthnet.files import write_atomic
 from depthnet.errors import InputError
+from depthnet.files import write_atomic
 
 cv2.setNumThreads(0)  # DataLoader workers provide the parallelism; keep OpenCV single-threaded
 

@@ -131,7 +131,7 @@ def control_configs(
             try:
                 built.append(cls.preset(preset, **checked))
             except ValueError as e:  # the structural checks (frame, offset, preset)
-                field_name = next((n for n in ("offset", "frame") if n in str(e)), "preset")
+                field_name = next((n for n in ("offset", "frame", "target") if n in str(e)), "preset")
                 raise ControlConfigError(f"{key('controller', field_name)}: {e}") from None
         else:
             built.append(cls(**check_safety_values(given, lambda n: key("safety", n))))

@@ -4,10 +4,14 @@ One control step at simulated time t (`Simulation.step`):
 
 1. render the room and the pedestrian from the drone's camera (`depthnet.synthetic.render_view`):
    RGB frame, true z-depth, the pedestrian's tight box of visible pixels and its pixel mask;
-2. boxes: the pedestrian's true box labelled ``person`` (score 1), or a YOLO detector's boxes
+2. boxes: every person's true box of visible pixels labelled ``person`` (score 1; the pedestrian
+   and the bystanders of ``people``, `depthnet.sim.people`), perturbed as a detector would by
+   ``boxes`` (jitter, misses, false boxes), or a YOLO detector's boxes
    (`depthnet.runtime.detector.YoloDetector`) when one is given; then the detection events of the
-   scenario: a box dropped at random with probability ``detection.drop_prob`` (one draw per
+   scenario: the boxes dropped at random with probability ``detection.drop_prob`` (one draw per
    step, seeded), and no box at all during ``detection.blackouts`` (the target lost: hidden);
+   then the tracker's ids (``tracker``, `depthnet.follow.tracker`; null: none, the controller
+   chooses by IoU with its last box as without a tracker);
 3. depth: the true depth (``oracle``) or a network's (`ModelDepth`: a checkpoint or ONNX model
    from `depthnet.runtime.loader.load_deploy_model`, the correction D_c = c_o + c_s D applied as
    the ground station does);
@@ -51,7 +55,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -63,9 +67,11 @@ from depthnet.follow.correction import resolve_correction
 from depthnet.follow.measure import measure_boxes
 from depthnet.follow.obstacles import half_fov, obstacle_points, to_map
 from depthnet.follow.safety import LAND, SafetyConfig, Supervisor
+from depthnet.follow.tracker import TrackerConfig
 from depthnet.follow.types import Detection
 from depthnet.sim.adapter import SimDrone
 from depthnet.sim.drone import Disturbance, DisturbanceConfig, Drone, DroneConfig
+from depthnet.sim.people import BoxNoiseConfig, People
 from depthnet.sim.world import PedestrianConfig, RoomConfig, World
 from depthnet.synthetic import CameraPose, render_view
 
@@ -96,6 +102,20 @@ class DetectionConfig:
         return any(a <= t < b for a, b in self.stalls)
 
 
+class Seen(NamedTuple):
+    """What one frame gave the ground-station logic (`Simulation.control`)."""
+
+    detections: list[Detection]  # the detector's (or the true) boxes, before drops and tracking
+    who: list[int]  # for each box of ``tracked``: the index of the person it belongs to (-1: none)
+    tracked: list[Detection]  # the boxes the controller saw (after drops, with track ids)
+    measured: list  # their measurements (depthnet.follow.types.Measurement)
+    depth: np.ndarray | None  # the depth map
+    target: int | None  # index into ``measured`` of the target
+
+
+NOTHING_SEEN = Seen([], [], [], [], None, None)
+
+
 @dataclass
 class SimConfig:
     """A scenario and the loop's settings (the `sim` config group plus the top-level keys of
@@ -119,6 +139,9 @@ class SimConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     setpoint_hz: float = 20.0  # the supervisor's velocity setpoints per simulated second
+    people: list[dict[str, Any]] = field(default_factory=list)  # bystanders (depthnet.sim.people)
+    boxes: BoxNoiseConfig = field(default_factory=BoxNoiseConfig)
+    tracker: TrackerConfig | None = field(default_factory=TrackerConfig)
 
     _NESTED = {
         "room": RoomConfig,
@@ -126,6 +149,8 @@ class SimConfig:
         "drone": DroneConfig,
         "disturbance": DisturbanceConfig,
         "detection": DetectionConfig,
+        "boxes": BoxNoiseConfig,
+        "tracker": TrackerConfig,
     }
 
     def __post_init__(self) -> None:
@@ -152,10 +177,14 @@ class SimConfig:
         self.image_size = tuple(int(v) for v in self.image_size)
         for key, cls in self._NESTED.items():
             value = getattr(self, key)
-            if not isinstance(value, cls):
+            if not isinstance(value, cls) and not (key == "tracker" and value is None):
                 setattr(self, key, _build(cls, value, key))
-        # controller / safety: mappings of config keys, checked by the one validation (follow.config)
-        ctrl = None if isinstance(self.controller, ControllerConfig) else self.controller
+        # controller / safety: mappings of config keys, checked by the one validation (follow.config);
+        # with a tracker the controller follows track ids, wanted for the tracker's track_buffer steps
+        ctrl = None if isinstance(self.controller, ControllerConfig) else dict(self.controller or {})
+        if ctrl is not None and self.tracker is not None:
+            ctrl.setdefault("follow_ids", True)
+            ctrl.setdefault("id_memory", self.tracker.track_buffer)
         safe = None if isinstance(self.safety, SafetyConfig) else self.safety
         if ctrl is not None or safe is not None:
             c, sf = control_configs(ctrl, safe)
@@ -230,7 +259,7 @@ class Simulation:
         detector: Any = None,
     ) -> None:
         self.cfg = cfg
-        world_ss, drop_ss, gust_ss = np.random.SeedSequence(int(cfg.seed)).spawn(3)
+        world_ss, drop_ss, gust_ss, people_ss = np.random.SeedSequence(int(cfg.seed)).spawn(4)
         self.world = World(cfg.room, cfg.pedestrian, seed=world_ss, face=cfg.drone.start)
         self.drone = Drone(
             cfg.drone,
@@ -242,6 +271,8 @@ class Simulation:
         self.adapter.connect()
         self.controller = TrackingController(cfg.controller)
         self.supervisor = Supervisor(cfg.safety, frame=cfg.controller.frame)
+        self.people = People(cfg.people, cfg.room, cfg.boxes, cfg.tracker, people_ss, face=cfg.drone.start)
+        self.observers: list[Any] = []  # each gets observe(self, rec, step) (depthnet.record, depthnet.view)
         self.drop_rng = np.random.default_rng(drop_ss)
         self.depth = depth if depth is not None else OracleDepth()
         self.detector = detector
@@ -256,7 +287,7 @@ class Simulation:
         z = max(self.drone.z, 0.05)  # landed: the camera just above the floor
         pose = CameraPose(x, y, z, math.degrees(yaw), cfg.drone.pitch_down_deg)
         h, w = cfg.image_size
-        people = [self.world.person(self.t)]
+        people = [self.world.person(self.t), *self.people.persons(self.t)]
         rgb, depth, meta = render_view(
             self.world.scene, pose, h, w, people=people, focal=cfg.focal_px, with_instance=True
         )
@@ -320,23 +351,22 @@ class Simulation:
         return wind / max(total, 1e-12)
 
     def control(self, t: float, frame: np.ndarray, true_depth: np.ndarray, meta: dict[str, Any], truth):
-        """Steps 2-6 of one frame: (command, detections, hidden, dropped, timings)."""
+        """Steps 2-6 of one frame: (command, `Seen`, hidden, dropped, timings)."""
         cfg = self.cfg
         x, y, yaw = self.drone.pose
         t0 = time.perf_counter()
-        if self.detector is not None:
-            dets = list(self.detector.detect(frame))
-        else:
-            dets = [Detection(tuple(truth), "person", 1.0)] if truth is not None else []
+        dets, who, _ = self.people.boxes(meta, frame, self.detector, cfg.detection.min_box_px)
         hidden = cfg.detection.hidden(t)
         dropped = bool(self.drop_rng.random() < cfg.detection.drop_prob) and bool(dets) and not hidden
-        seen = [] if hidden or dropped else dets
+        seen, who = ([], []) if hidden or dropped else (dets, who)
+        seen = self.people.track(seen, yaw, meta, frame)
         t1 = time.perf_counter()
         depth = self.depth(frame, true_depth)
         t2 = time.perf_counter()
         fx = float(meta["fx"])
-        measurements = [m for m in self.measure(depth, seen, fx) if m.bearing is not None]
-        cmd = self.controller.step(t, (x, y, yaw), measurements)
+        measured = self.measure(depth, seen, fx)
+        index = [i for i, m in enumerate(measured) if m.bearing is not None]
+        cmd = self.controller.step(t, (x, y, yaw), [measured[i] for i in index])
         points = obstacle_points(
             depth,
             fx,
@@ -348,7 +378,9 @@ class Simulation:
             points = to_map(points, (x, y, yaw))
         self.supervisor.supervise(t, cmd, (x, y, yaw), points, half_fov(depth.shape[1], fx))
         t3 = time.perf_counter()
-        return cmd, dets, hidden, dropped, (t0, t1, t2, t3)
+        target = None if cmd.target is None else index[cmd.target]
+        seen_step = Seen(dets, who, seen, measured, depth, target)
+        return cmd, seen_step, hidden, dropped, (t0, t1, t2, t3)
 
     def step(self) -> dict[str, Any]:
         """One control step (module docstring); returns its trace record."""
@@ -360,16 +392,16 @@ class Simulation:
         stalled = cfg.detection.stalled(t)
         counts = dict(self.supervisor.interventions)
         if stalled:  # no frame reaches the ground-station logic
-            dets, hidden, dropped, clock = [], False, False, (0.0, 0.0, 0.0, 0.0)
+            seen, hidden, dropped, clock = NOTHING_SEEN, False, False, (0.0, 0.0, 0.0, 0.0)
             dt = cfg.control_period_s
             wind = self.fly(t, t + dt)
         elif cfg.timing == "fixed":  # the setpoint acts at once, for one control period
-            self.cmd, dets, hidden, dropped, clock = self.control(t, frame, true_depth, meta, truth)
+            self.cmd, seen, hidden, dropped, clock = self.control(t, frame, true_depth, meta, truth)
             dt = cfg.control_period_s
             wind = self.fly(t, t + dt)
         else:  # while the step computed, the drone flew the previous setpoint
             previous = self.supervisor.setpoint
-            self.cmd, dets, hidden, dropped, clock = self.control(t, frame, true_depth, meta, truth)
+            self.cmd, seen, hidden, dropped, clock = self.control(t, frame, true_depth, meta, truth)
             dt = max(clock[3] - clock[0], 1e-3)
             setpoint, self.supervisor.setpoint = self.supervisor.setpoint, previous
             wind = self.fly(t, t + dt)
@@ -397,7 +429,10 @@ class Simulation:
             "switched": bool(fresh and cmd.switched),
             "detect_count": cmd.detect_count if cmd is not None else 0,
             "not_detect_count": cmd.not_detect_count if cmd is not None else 0,
-            "detections": len(dets),
+            "detections": len(seen.detections),
+            "track_id": cmd.track_id if cmd is not None else None,
+            "target_person": None if seen.target is None else seen.who[seen.target],
+            "people": [[_r(p["x"]), _r(p["y"])] for p in meta["people"][1:]],
             "hidden": hidden,
             "dropped": dropped,
             "stalled": stalled,
@@ -429,6 +464,16 @@ class Simulation:
             "control_ms": _r(1e3 * (t3 - t2), 3),
             "latency_ms": _r(1e3 * (t3 - t0), 3),
         }
+        if self.observers and not stalled:  # a stalled frame never reached the ground station
+            step = {
+                "frame": frame,
+                "depth": seen.depth,
+                "detections": seen.tracked,
+                "measurements": seen.measured,
+            }
+            step.update(t=t, meta=meta, command=cmd, target=seen.target, pose=(x, y, self.drone.z, yaw))
+            for o in self.observers:
+                o.observe(self, rec, step)
         self.k += 1
         # fixed timing: t = k * period, free of the rounding a running sum accumulates
         self.t = self.k * cfg.control_period_s if cfg.timing == "fixed" else self.t + dt
