@@ -2,8 +2,17 @@
 transformers' GLPN-B4 in eager PyTorch and the machine's FLOP floors.
 
     python bench/deploy.py [--ckpt CKPT] [--runs 3] [--json FILE] [--out-md FILE]
+    python bench/deploy.py --quick [--ckpt CKPT]       (about 3 minutes on 2 AVX2 cores)
     python bench/deploy.py --sweep [--sweep-models depthnet_b0,depthnet_b2,depthnet_b4]
         [--sweep-sizes 480x640,240x320] [--sweep-decoder-widths 64]
+
+``--quick``: depthnet_b0 and depthnet_b4 at 480x640, the fp32 paths (PyTorch eager, ONNX
+Runtime, OpenVINO), the int8 paths (ORT static QDQ, NNCF through OpenVINO), the path ``auto``
+picks on this CPU, and GLPN-B4 eager; 2 timed rounds, no profile, no ground-station check
+(any option given on the command line still counts). With ``--ckpt`` the int8 errors are
+those of the trained weights. Paths in a precision this CPU only emulates (bf16 without
+AMX-BF16 / AVX512-BF16, fp16 without AVX512-FP16) are skipped, with a note, unless ``--all``.
+Every stage prints a progress line with the time since the start and the load average.
 
 Default run (depthnet_b4, 480x640 frames, batch 1): PyTorch eager fp32 and bf16 channels_last
 (`TorchDepthModel`), ONNX Runtime fp32 / fp16 / int8 (MatMul-only dynamic, static QDQ),
@@ -21,14 +30,20 @@ fp32 depth in ONNX Runtime; None for the references of another architecture), ``
 fastest path with abs rel <= 1 %, an int8 path only when its error was measured on trained
 weights).
 
-The floors are measured each run: the best of ``--floor-reps`` n x n matmuls in fp32, bf16 and
-int8 (`torch._int_mm`), the best because background load only ever slows a run down. fp16
-paths are held to the bf16 peak. Targets (reported, not asserted; depthnet_b4 at 480x640):
+The floors are measured each run (bench/floors.py): n x n matmuls in fp32, bf16 and int8 in
+PyTorch and in OpenVINO, n grown until one takes about ``--floor-max-s`` / 8 (at most
+``--floor-size``), the best of up to ``--floor-reps`` within a second and a half; the floor of
+a precision is the faster runtime's, printed beside the physical peak of the CPU's report
+(vector lanes x 2 x FMA units x cores x clock, `depthnet.runtime.cpu`). fp16 paths are held to
+the bf16 peak. The CPU's features (`depthnet.runtime.cpu.detect`) are in ``machine.cpu_features``
+of the JSON. Targets (reported, not asserted; depthnet_b4 at 480x640):
 
 * the best path with abs rel vs fp32 <= 1 % is >= 8x faster than GLPN-B4 eager (stretch 12x);
 * the fastest fp32 path is within 1.3x of the fp32 floor;
 * the ground station, pipelined, publishes at >= 0.95 x 1 / inference time of that best path
-  (``--gs-frames`` frames from memory: a stream faster than the model).
+  (``--gs-frames`` frames from memory: a stream faster than the model);
+* int8 (issue 21): the fastest int8 path with abs rel <= 1 % is >= 1.5x faster than the fastest
+  fp32 path (on a CPU with native bf16 and int8 dot products: than the fastest bf16 path).
 
 Where a target is missed, the OpenVINO per-layer profile (``--profile``, on by default) of the
 best OpenVINO path and of OpenVINO fp32 says where the time goes. Every path is built first,
@@ -62,7 +77,6 @@ from deploy_paths import (  # noqa: E402
     build_paths,
     describe,
     floor_ms,
-    floors,
     ground_station_rate,
     load_average,
     machine,
@@ -71,12 +85,38 @@ from deploy_paths import (  # noqa: E402
     reference_path,
     sizes_of,
 )
+from deploy_report import mark_auto, recommend, tables, targets  # noqa: E402, F401  (recommend: tests)
+from floors import describe_floors, measure_floors  # noqa: E402
 
 BASELINE_PATH = "transformers GLPN-B4 eager"
-TARGET_SPEEDUP, STRETCH_SPEEDUP, FP32_FLOOR_RATIO, RATE_TARGET, ABS_REL_OK = 8.0, 12.0, 1.3, 0.95, 0.01
+#: what --quick sets, unless the option is on the command line
+QUICK = {
+    "model": "depthnet_b4",
+    "height": 480,
+    "width": 640,
+    "sweep": True,
+    "sweep_models": "depthnet_b0",
+    "sweep_sizes": None,  # the main size
+    "sweep_heads": "full",
+    "sweep_decoder_widths": "64",
+    "precisions": "int8_static",
+    "torch_precisions": "",
+    "ov_precisions": "fp32,int8",
+    "reference_model": "",
+    "runs": 2,
+    "warmup": 1,
+    "pause": 0.3,
+    "calibration_frames": 2,
+    "eval_frames": 1,
+    "gs_frames": 0,
+    "profile": False,
+    "floor_max_s": 0.3,
+}
 
 
-def time_interleaved(paths: dict, runs: int, warmup: int, pause: float = 0.0) -> dict[str, list[float]]:
+def time_interleaved(
+    paths: dict, runs: int, warmup: int, pause: float = 0.0, log=None
+) -> dict[str, list[float]]:
     """Latency (ms) of every path, timed round-robin: each round runs every path once, the
     starting path rotating, so all paths see the same background load over time (these
     machines are shared; timing the paths one after the other would compare load, not code).
@@ -90,6 +130,8 @@ def time_interleaved(paths: dict, runs: int, warmup: int, pause: float = 0.0) ->
             paths[name]()
     times: dict[str, list[float]] = {name: [] for name in names}
     for r in range(runs):
+        if log is not None:
+            log(f"  round {r + 1}/{runs}")
         for name in names[r % len(names) :] + names[: r % len(names)]:
             if pause:
                 time.sleep(pause)
@@ -155,8 +197,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--calibration-frames", type=count(1), default=4, help="synthetic frames for the int8 ranges"
     )
     p.add_argument("--eval-frames", type=count(1), default=2, help="synthetic frames for the error vs fp32")
-    p.add_argument("--floor-size", type=count(256), default=4096, help="n of the n x n floor matmuls")
-    p.add_argument("--floor-reps", type=count(1), default=5, help="matmuls per precision (the best counts)")
+    p.add_argument("--floor-size", type=count(256), default=4096, help="largest n of the n x n floor matmuls")
+    p.add_argument(
+        "--floor-reps", type=count(1), default=5, help="at most this many matmuls per floor (the best counts)"
+    )
+    p.add_argument(
+        "--floor-max-s",
+        type=seconds,
+        default=0.5,
+        help="seconds one floor matmul may take (n grows up to it)",
+    )
+    p.add_argument("--quick", action="store_true", help="the short run of the module docstring (~3 min)")
+    p.add_argument(
+        "--all",
+        action="store_true",
+        help="also the precisions this CPU only emulates (bf16 without native support)",
+    )
     p.add_argument(
         "--gs-frames", type=count(0), default=8, help="frames of the ground-station rate check (0: skip)"
     )
@@ -267,124 +323,6 @@ def _record(path, times, peaks) -> dict:
     return rec
 
 
-def recommend(paths: dict[str, dict]) -> dict[tuple, str]:
-    """Per (model, size): the fastest path with abs rel <= 1 %; int8 only with trained weights;
-    never an experimental variant (the quarter-resolution head: its accuracy is not measured)."""
-    best: dict[tuple, str] = {}
-    for label, r in paths.items():
-        ok = r["abs_rel"] is not None and r["abs_rel"] <= ABS_REL_OK
-        if not ok or r.get("experimental") or (r["precision"] == "int8" and r["weights"] != "trained"):
-            continue
-        key = (r["model"], tuple(r["size"]))
-        if key not in best or r["median_ms"] < paths[best[key]]["median_ms"]:
-            best[key] = label
-    for label in best.values():
-        paths[label]["recommended"] = True
-    return best
-
-
-def _fmt(v, spec, scale=1.0, unit=""):
-    return "-" if v is None else f"{format(scale * v, spec)}{unit}"
-
-
-def tables(results: dict, main_key: tuple) -> str:
-    paths, ref = results["paths"], results.get("reference")
-    ref_ms = paths[ref]["median_ms"] if ref else None
-    m = results["machine"]
-    load0, load1 = results["load_average"]
-    peaks = results["peaks"]
-    head = [
-        f"Machine: {describe(m)}. Batch 1, median of {results['runs']} round-robin rounds after {results['warmup']} "
-        f"warm-up, {results['pause']:g} s idle before each timed call; load average {load0:.1f} at the start, "
-        f"{load1:.1f} at the end (shared cores: compare within this table only); run took {results['bench_s'] / 60:.1f} min.",
-        "Floors (best of several matmuls): "
-        + ", ".join(f"{k} {v / 1e9:.0f} G{'OP' if k == 'int8' else 'FLOP'}/s" for k, v in peaks.items())
-        + ".",
-    ]
-    main = [(k, r) for k, r in paths.items() if (r["model"], tuple(r["size"])) == main_key or k == ref]
-    refs = [k for k, r in paths.items() if r["abs_rel"] is None and k != ref]
-    main += [(k, paths[k]) for k in refs if (k, paths[k]) not in main]
-    lines = [
-        "",
-        f"| path | precision | median ms | Hz | vs {ref or 'reference'} | abs rel vs fp32 | within 1.25 | GFLOP | floor ms | latency / floor | recommended |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for k, r in main:
-        lines.append(
-            f"| {k} | {r['precision']} | {r['median_ms']:.0f} | {r['hz']:.2f} | "
-            f"{_fmt(ref_ms and ref_ms / r['median_ms'], '.2f', unit='x')} | {_fmt(r['abs_rel'], '.3f', 100, ' %')} | "
-            f"{_fmt(r.get('delta_1.25'), '.2f', 100, ' %')} | {r['flops'] / 1e9:.1f} | {_fmt(r['floor_ms'], '.0f')} | "
-            f"{_fmt(r['floor_ms'] and r['median_ms'] / r['floor_ms'], '.2f', unit='x')} | {'**yes**' if r['recommended'] else ''} |"
-        )
-    lines += [""] + [f"- {t}" for t in results["targets"]] + [f"- {n}" for n in results["notes"]]
-    sweep = [(k, r) for k, r in paths.items() if r.get("sweep")]
-    if sweep:
-        lines += [
-            "",
-            "Sweep (random weights unless the model is --model with --ckpt; abs rel against the same model's fp32):",
-            "",
-            "| model | frame | network | backend | precision | median ms | Hz | abs rel vs fp32 | floor ms | head FLOPs | recommended |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
-        ]
-        rows = sorted(sweep, key=lambda kr: (kr[1]["model"], -kr[1]["size"][0], kr[1]["median_ms"]))
-        for _, r in rows:
-            lines.append(
-                f"| {r['model']} | {r['size'][0]}x{r['size'][1]} | {r['network_size'][0]}x{r['network_size'][1]} | "
-                f"{r['backend']} | {r['precision']} | {r['median_ms']:.1f} | {r['hz']:.1f} | "
-                f"{_fmt(r['abs_rel'], '.3f', 100, ' %')} | {_fmt(r['floor_ms'], '.0f')} | "
-                f"{_fmt(r.get('head_flops_share'), '.0f', 100, ' %')} | {'**yes**' if r['recommended'] else ''} |"
-            )
-    for label, prof in results.get("profiles", {}).items():
-        groups = ", ".join(f"{k} {v:.0f}" for k, v in list(prof["by_module"].items())[:8])
-        types = ", ".join(f"{k} {v:.0f}" for k, v in list(prof["by_type"].items())[:6])
-        lines += [
-            "",
-            f"Profile of {label} (OpenVINO per-layer, {prof['hint']}; wall {prof['wall_ms']:.0f} ms, layers {prof['layers_ms']:.0f} ms): "
-            f"by module (ms) {groups}; by type {types}.",
-        ]
-    return "\n".join(head + lines) + "\n"
-
-
-def targets(results: dict, main_key: tuple, gs: dict | None) -> list[str]:
-    paths, ref = results["paths"], results.get("reference")
-    mine = {
-        k: r
-        for k, r in paths.items()
-        if (r["model"], tuple(r["size"])) == main_key and r["abs_rel"] is not None
-    }
-    out = []
-    best = next((k for k, r in mine.items() if r["recommended"]), None)
-    if best and ref:
-        sp = paths[ref]["median_ms"] / paths[best]["median_ms"]
-        verdict = (
-            "met (stretch too)" if sp >= STRETCH_SPEEDUP else "met" if sp >= TARGET_SPEEDUP else "missed"
-        )
-        out.append(
-            f"best path with abs rel <= 1 %: {best}, {sp:.2f}x faster than {ref} (target >= {TARGET_SPEEDUP:g}x, "
-            f"stretch {STRETCH_SPEEDUP:g}x), abs rel {100 * paths[best]['abs_rel']:.3f} %: {verdict}"
-        )
-    elif ref:
-        out.append("no path with abs rel <= 1 %: target missed")
-    fp32 = [(k, r) for k, r in mine.items() if r["precision"] == "fp32" and r["floor_ms"]]
-    if fp32:
-        k, r = min(fp32, key=lambda kr: kr[1]["median_ms"])
-        ratio = r["median_ms"] / r["floor_ms"]
-        out.append(
-            f"fastest fp32 path: {k}, {ratio:.2f}x the fp32 floor ({r['floor_ms']:.0f} ms; target <= "
-            f"{FP32_FLOOR_RATIO:g}x): {'met' if ratio <= FP32_FLOOR_RATIO else 'missed'}"
-        )
-    if gs:
-        on = gs["pipelined"]
-        out.append(
-            f"ground station ({gs['path']}, {on['frames']} synthetic frames from memory, {on['boxes']} box read-outs): publication {on['publication_hz']:.2f} Hz = "
-            f"{on['rate_vs_inference']:.2f} x 1 / inference time ({on['inference_hz']:.2f} Hz), "
-            f"{on['publication_hz'] * paths[gs['path']]['median_ms'] / 1000:.2f} x 1 / the network's median; sequential loop "
-            f"{gs['sequential']['rate_vs_inference']:.2f} x (target >= {RATE_TARGET:g} x): "
-            f"{'met' if on['rate_vs_inference'] >= RATE_TARGET else 'missed'}"
-        )
-    return out
-
-
 def profiles(combos: dict, main_key: tuple, records: dict, frame, log) -> dict[str, dict]:
     """OpenVINO per-layer profiles: the main model's fp32 path and its best OpenVINO path (the
     recommended one, else bf16); each swept model's bf16 path (where the head's time shows)."""
@@ -406,31 +344,109 @@ def profiles(combos: dict, main_key: tuple, records: dict, frame, log) -> dict[s
     return out
 
 
+def parse(argv=None) -> argparse.Namespace:
+    """The options, with `QUICK`'s values for those --quick sets and the command line does not."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.quick:
+        given = {
+            a.dest
+            for a in parser._actions
+            for opt in a.option_strings
+            if any(t == opt or t.startswith(opt + "=") for t in argv)
+        }
+        for key, value in QUICK.items():
+            if key not in given:
+                setattr(args, key, value)
+        if args.sweep_sizes is None:
+            args.sweep_sizes = [(args.height, args.width)]
+    return args
+
+
+def skip_emulated(args, features, notes: list[str]) -> None:
+    """Drop the precisions this CPU only emulates from the path lists (unless --all), with a note."""
+    if args.all:
+        return
+    lists = {"torch_precisions": "PyTorch", "precisions": "ONNX Runtime", "ov_precisions": "OpenVINO"}
+    for key, runtime in lists.items():
+        kept = []
+        for precision in csv(getattr(args, key)):
+            lacking = features.lacks(precision.split("_")[0])
+            if lacking:
+                notes.append(
+                    f"{runtime} {precision} skipped: this CPU has no {lacking} (emulated; --all runs it)"
+                )
+            else:
+                kept.append(precision)
+        setattr(args, key, ",".join(kept))
+
+
+def add_auto_path(args, features, notes: list[str]):
+    """The float path `auto` picks for an exported model here (OpenVINO bf16 or fp32, or ONNX
+    Runtime fp32), added to the OpenVINO list when missing; returns the `Choice`."""
+    from depthnet.runtime.auto import installed_backends
+    from depthnet.runtime.cpu import choose
+
+    c = choose(features, installed_backends(), "onnx")
+    if c.backend == "openvino" and c.precision not in csv(args.ov_precisions):
+        args.ov_precisions = ",".join([*csv(args.ov_precisions), c.precision])
+    notes.append(f"auto on this CPU without a measured int8 variant: {c.backend} {c.precision} ({c.reason})")
+    return c
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse(argv)
     started = time.perf_counter()
     from deploy_paths import physical_cores
+
+    from depthnet.runtime.cpu import detect
 
     threads = args.threads or physical_cores()
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    log = lambda s: print(s, flush=True)  # noqa: E731
+
+    def log(s: str) -> None:
+        print(f"[{time.perf_counter() - started:6.1f} s, load {load_average():.1f}] {s}", flush=True)
+
     load0 = load_average()
     m = machine(threads)
+    features = detect(import_torch=True)
     log(f"machine: {describe(m)}; load average {load0:.1f}")
-    peaks = floors(args.floor_size, args.floor_reps)
-    log("floors: " + ", ".join(f"{k} {v / 1e9:.0f} G/s" for k, v in peaks.items()))
+    log(f"cpu: {features.describe()}")
+    notes: list[str] = []
+    skip_emulated(args, features, notes)
+    auto_choice = add_auto_path(args, features, notes) if args.quick else None
+    for n in notes:
+        log(n)
+    log("stage 1/5: matmul floors")
+    fl = measure_floors(
+        features,
+        threads,
+        max_s=args.floor_max_s,
+        max_n=args.floor_size,
+        max_reps=args.floor_reps,
+        include_emulated=args.all,
+        log=log,
+    )
+    peaks = fl["peaks"]
+    notes += fl["notes"]
+    log("floors: " + describe_floors(fl))
     results: dict = {
         "machine": m,
         "size": [args.height, args.width],
         "runs": args.runs,
         "warmup": args.warmup,
         "pause": args.pause,
+        "quick": args.quick,
         "peaks": peaks,
-        "peak_flops": peaks["fp32"],
+        "peak_flops": peaks.get("fp32"),
+        "floors": fl,
+        "auto": None if auto_choice is None else auto_choice._asdict(),
         "paths": {},
-        "notes": [],
+        "notes": notes,
     }
+    log("stage 2/5: models, exports and paths")
     if args.ckpt:
         from depthnet.checkpoint import load_model
 
@@ -462,13 +478,16 @@ def main(argv=None) -> int:
             p.info["sweep"] = not is_main
         built += paths
     runners = {p.label: p.run for p in built}
-    log(f"timing {len(runners)} paths round-robin: {args.warmup} warm-up + {args.runs} timed rounds")
-    times = time_interleaved(runners, args.runs, args.warmup, args.pause)
+    log(
+        f"stage 3/5: timing {len(runners)} paths round-robin: {args.warmup} warm-up + {args.runs} timed rounds"
+    )
+    times = time_interleaved(runners, args.runs, args.warmup, args.pause, log=log)
     for p in built:
         results["paths"][p.label] = _record(p, times[p.label], peaks)
         log(f"{p.label}: median {results['paths'][p.label]['median_ms']:.1f} ms")
     results["reference"] = BASELINE_PATH if BASELINE_PATH in results["paths"] else None
     recommend(results["paths"])
+    mark_auto(results["paths"], features)
     main_key = (args.model, (args.height, args.width))
 
     gs = None
@@ -481,6 +500,7 @@ def main(argv=None) -> int:
         ),
         None,
     )
+    log("stage 4/5: ground-station check" + ("" if args.gs_frames else " (skipped: --gs-frames 0)"))
     if args.gs_frames and best and by_label[best].deploy is not None:
         frames = list(SyntheticSource(args.gs_frames, args.height, args.width, seed=5))
         deploy = by_label[best].deploy
@@ -490,12 +510,14 @@ def main(argv=None) -> int:
             log(f"ground station {key}: {gs[key]}")
         results["ground_station"] = gs
 
+    log("stage 5/5: OpenVINO per-layer profiles" + ("" if args.profile else " (skipped: --no-profile)"))
     if args.profile:
         results["profiles"] = profiles(combos, main_key, results["paths"], frame, log)
     results["load_average"] = [load0, load_average()]
     results["bench_s"] = time.perf_counter() - started
     results["targets"] = targets(results, main_key, gs)
     table = tables(results, main_key)
+    log(f"done in {results['bench_s']:.0f} s")
     print("\n" + table)
     if args.out_md:
         Path(args.out_md).write_text(table)

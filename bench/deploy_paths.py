@@ -42,6 +42,7 @@ from depthnet.export.variants import (
 )
 from depthnet.inference import frame_to_tensor, network_input, predict_depth
 from depthnet.models import count_parameters
+from depthnet.runtime.cpu import detect, physical_cores  # noqa: F401  (physical_cores: for bench/deploy.py)
 from depthnet.runtime.frames import depth_at
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.runtime.torch_runtime import TorchDepthModel
@@ -68,19 +69,6 @@ FLOOR_OF = {
 
 
 # ----------------------------------------------------------------------------- the machine
-def physical_cores() -> int:
-    """Distinct (package, core) pairs from sysfs; os.cpu_count() if that is not readable."""
-    seen = set()
-    for cpu in Path("/sys/devices/system/cpu").glob("cpu[0-9]*"):
-        try:
-            pkg = (cpu / "topology" / "physical_package_id").read_text().strip()
-            core = (cpu / "topology" / "core_id").read_text().strip()
-        except OSError:
-            continue
-        seen.add((pkg, core))
-    return len(seen) or os.cpu_count() or 1
-
-
 def cpu_name() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -92,14 +80,9 @@ def cpu_name() -> str:
 
 
 def cpu_flags() -> list[str]:
-    """The CPU's vector / matrix extensions that decide which precision is fast."""
-    wanted = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_bf16", "amx_int8")
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return []
-    flags = set(re.search(r"^flags\s*:(.*)$", text, re.M).group(1).split()) if "flags" in text else set()
-    return [f for f in wanted if f in flags]
+    """The CPU's vector / matrix extensions that decide which precision is fast (py-cpuinfo's, via
+    `depthnet.runtime.cpu.detect`)."""
+    return sorted(detect().flags)
 
 
 def rss_gib() -> float:
@@ -148,47 +131,20 @@ def machine(threads: int) -> dict[str, Any]:
             record[name] = __import__(name).__version__
         except ImportError:
             record[name] = None
+    record["cpu_features"] = detect(import_torch=True).to_dict()
     return record
 
 
 def describe(m: dict[str, Any]) -> str:
     versions = ", ".join(f"{k} {m[k]}" for k in ("torch", "onnxruntime", "openvino", "nncf") if m.get(k))
+    cls = m.get("cpu_features", {}).get("class_label")
     return (
-        f"{m['cpu']} ({', '.join(m['flags']) or 'no AVX-512'}), {m['logical_cpus']} logical CPUs, "
+        f"{m['cpu']} ({', '.join(m['flags']) or 'no AVX-512'}{'; class ' + cls if cls else ''}), {m['logical_cpus']} logical CPUs, "
         f"{m['physical_cores']} physical cores, {m['threads']} threads, {m['memory_gib']} GiB; {versions}"
     )
 
 
-# ----------------------------------------------------------------------------- the floors
-def matmul_peak(precision: str, n: int = 4096, reps: int = 5) -> float | None:
-    """Best FLOP/s (int8: OP/s) of ``reps`` n x n matmuls (2 n^3 each) in PyTorch: the machine's
-    practical peak for that precision. The best, not the median: background load only ever
-    lowers a run, so the best of several is the least disturbed one. None where the kernel is
-    missing (int8 without ``torch._int_mm``)."""
-    if precision == "int8":
-        a = torch.randint(-64, 64, (n, n), dtype=torch.int8)
-        b = torch.randint(-64, 64, (n, n), dtype=torch.int8)
-        mm = torch._int_mm
-    else:
-        dtype = {"fp32": torch.float32, "bf16": torch.bfloat16}[precision]
-        a, b, mm = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype), torch.mm
-    try:
-        mm(a, b)
-    except (RuntimeError, AttributeError):
-        return None
-    best = 0.0
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        mm(a, b)
-        best = max(best, 2 * n**3 / (time.perf_counter() - t0))
-    return best
-
-
-def floors(n: int, reps: int) -> dict[str, float]:
-    peaks = {p: matmul_peak(p, n, reps) for p in ("fp32", "bf16", "int8")}
-    return {p: v for p, v in peaks.items() if v}
-
-
+# ----------------------------------------------------------------------------- the floors (bench/floors.py measures them)
 def floor_ms(flops: float, precision: str, peaks: dict[str, float]) -> float | None:
     peak = peaks.get(FLOOR_OF.get(precision, "fp32")) or peaks.get("bf16")
     return 1000.0 * flops / peak if peak else None

@@ -12,7 +12,8 @@ depth: oracle            # oracle: the true depth | model: the network given by 
 model_path: null         # depth=model: a depthnet checkpoint (.pt) or an exported ONNX model (.onnx)
 provider: cpu            # cpu | cuda (| tensorrt for ONNX)
 threads: null            # intra-op threads of the depth model and the detector (null: the runtime's default)
-precision: null          # checkpoints only: fp32 | bf16
+precision: auto          # auto (bf16 where the CPU runs it natively, a measured int8 variant, else fp32) | fp32 | bf16
+backend: auto            # auto (OpenVINO for an exported model where installed, else onnxruntime; torch for a checkpoint) | onnxruntime | openvino | torch
 calibration: null        # calibration YAML: D_c = c_o + c_s * D on the host (an ONNX model's embedded one is used as it is)
 readout: 17pt            # box read-out: 17pt (the paper's) | d_min | d_avg | d_median
 detector: null           # YOLO ONNX model (ultralytics v5/v8 layout) run on every frame; null: the renderer's true box

@@ -107,6 +107,7 @@ class DepthEstimator:
         self.backend = backend
         self.flip_tta = bool(flip_tta)
         self.max_side = None if max_side is None else int(max_side)
+        self.choice = None  # how `load` chose the backend and precision (`depthnet.runtime.auto.Resolved`)
 
     @property
     def meta(self):
@@ -206,12 +207,12 @@ def _onnx_variant(path: Path, precision: str | None) -> Path:
 def load(
     model,
     device: str = "cpu",
-    precision: str | None = None,
+    precision: str | None = "auto",
     *,
     flip_tta: bool = False,
     max_side: int | None = None,
     threads: int | None = None,
-    backend: str | None = None,
+    backend: str | None = "auto",
 ) -> DepthEstimator:
     """A `DepthEstimator` for a checkpoint, an ONNX file, a saved model folder or a network.
 
@@ -220,19 +221,59 @@ def load(
     ``depthnet.from_pretrained``), any other file as a depthnet checkpoint (PyTorch), or a
     depthnet ``nn.Module``.
     ``device``: cpu | cuda | cuda:N (PyTorch) | tensorrt (ONNX Runtime).
-    ``precision``: PyTorch fp32 | bf16; OpenVINO fp32 | bf16 (the inference hint); for ONNX
-    Runtime, fp32 (the file itself) or an exported variant (fp16, int8_dynamic, int8_static:
-    ``<stem>.<precision>.onnx`` next to it).
-    ``backend``: None (by the file: ``.onnx`` ONNX Runtime, ``.xml`` OpenVINO, else PyTorch) or
-    ``openvino`` for an ``.onnx`` file (the ``[openvino]`` extra; compiled with a dynamic shape, so
-    every image runs at its own size).
+    ``precision``: ``auto`` (default; on the CPU: bf16 where the CPU runs it natively, AMX-BF16
+    or AVX512-BF16, a measured int8 variant where one is beside an ONNX model, else fp32), PyTorch
+    fp32 | bf16; OpenVINO fp32 | bf16 (the inference hint); for ONNX Runtime, fp32 (the file
+    itself) or an exported variant (fp16, int8_dynamic, int8_static: ``<stem>.<precision>.onnx``
+    next to it). An explicit precision this CPU only emulates (bf16 without AMX / AVX512-BF16)
+    warns once, naming the missing feature.
+    ``backend``: ``auto`` (default: for an exported model OpenVINO where installed, the fastest
+    runtime measured on every CPU class, else ONNX Runtime; PyTorch for a checkpoint), None (by
+    the file: ``.onnx`` ONNX Runtime, ``.xml`` OpenVINO, else PyTorch), ``onnxruntime``,
+    ``torch`` or ``openvino`` (the ``[openvino]`` extra; compiled with a dynamic shape, so every
+    image runs at its own size). The choice is in ``estimator.choice`` (`depthnet.runtime.auto`;
+    ``depthnet info`` prints it for this CPU). On a GPU device ``auto`` is fp32 on the file's runtime.
     ``flip_tta``, ``max_side``: see `DepthEstimator`. ``threads``: CPU threads of the backend.
     """
     options = {"flip_tta": flip_tta, "max_side": max_side}
-    if backend not in (None, "onnxruntime", "openvino", "torch"):
+    if backend not in (None, "auto", "onnxruntime", "openvino", "torch"):
         raise ValueError(
-            f"backend {backend!r}: expected onnxruntime, openvino or torch (or None: by the file)"
+            f"backend {backend!r}: expected auto, onnxruntime, openvino or torch (or None: by the file)"
         )
+    model, backend, precision, choice = _resolve(model, device, backend, precision)
+    est = _load(model, device, precision, backend, threads, options)
+    est.choice = choice
+    return est
+
+
+def _resolve(model, device, backend, precision):
+    """``auto`` resolved on the CPU (`depthnet.runtime.auto.resolve`); on a GPU, the file's
+    backend and fp32. Returns (model, backend, precision, the `Resolved` or None) for `_load`:
+    the model is an int8 variant's file where int8 was chosen."""
+    from depthnet.runtime.auto import resolve
+    from depthnet.runtime.cpu import detect, warn_emulated
+
+    on_cpu = str(device).lower() == "cpu"
+    if not on_cpu or "auto" not in (backend, precision):
+        if on_cpu and precision not in (None, "auto"):
+            warn_emulated(detect(), str(precision), "depthnet.load")
+        return (
+            model,
+            (None if backend == "auto" else backend),
+            (None if precision == "auto" else precision),
+            None,
+        )
+    torch = sys.modules.get("torch")
+    if (torch is not None and isinstance(model, torch.nn.Module)) or Path(model).is_dir():
+        c = resolve("model.pt", backend if backend != "auto" else "torch", precision, where="depthnet.load")
+        return model, (None if backend == "auto" else backend), c.hint, c
+    c = resolve(model, backend, precision, where="depthnet.load")
+    if c.precision == "int8":  # the variant's file runs: ORT's precision is the file's, OpenVINO's the hint
+        return c.path, c.backend, (c.hint if c.backend == "openvino" else None), c
+    return model, c.backend, (None if c.backend == "onnxruntime" and c.auto_precision else c.precision), c
+
+
+def _load(model, device, precision, backend, threads, options) -> DepthEstimator:
     suffix = Path(model).suffix.lower() if isinstance(model, (str, Path)) else ""
     if (backend == "torch" and suffix in (".onnx", ".xml")) or (
         backend == "onnxruntime" and suffix != ".onnx"

@@ -8,6 +8,7 @@ station and the small tools.
     depthnet calibrate fit --pairs pairs.csv [--robust] [--out calib.yaml]
     depthnet prepare-nyu --labeled LABELED.mat --splits splits.mat --out DIR
     depthnet tables RUN/results.json ... --out DIR
+    depthnet info [--json]                                        CPU features, the auto choice, versions
 
 Each subcommand imports its implementation only when it runs, so ``depthnet --help`` and the
 ground station need only the base install (numpy, OpenCV, ONNX Runtime); a subcommand whose
@@ -264,6 +265,10 @@ COMMANDS: dict[str, Command] = {
         "depth maps, colour maps and point clouds for images, folders, globs and videos",
         "depthnet.predict.images:main",
         ("train",),
+    ),
+    "info": Command(
+        "this CPU's features, what backend/precision auto picks on it, the runtimes' versions",
+        "depthnet.info:main",
     ),
     "simulate": Command(
         "closed-loop simulation of the pedestrian-following drone (hydra: sim=paper|walking|...)",

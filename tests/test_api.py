@@ -64,14 +64,14 @@ def test_pytorch_and_every_onnx_export_agree_at_odd_sizes(models, size):
     re-quantised to 8 bits first."""
     net, ckpt, paths = models
     frame = smooth_frame(*size)
-    torch_est = load(ckpt)
+    torch_est = load(ckpt, precision="fp32", backend=None)
     ref = torch_est.predict(frame)
     assert ref.shape == size and ref.dtype == np.float32
     expected = predict_depth(net, frame_to_tensor(frame), resize_to_multiple=True)[0, 0].numpy()
     np.testing.assert_allclose(ref, expected, atol=1e-5)
     errors = {}
     for name, path in paths.items():
-        est = load(path)
+        est = load(path, precision="fp32", backend=None)
         assert isinstance(est.backend, OnnxDepthModel)
         depth = est.predict(frame)
         assert depth.shape == size and depth.dtype == np.float32
@@ -156,7 +156,7 @@ def test_network_part_rewrites_the_frame_shape_and_refuses_other_graphs():
 
 def test_images_of_every_kind_give_the_same_depth(models, tmp_path):
     _, ckpt, paths = models
-    est = load(paths["image"])
+    est = load(paths["image"], precision="fp32", backend=None)
     bgr = smooth_frame(70, 100)
     ref = est.predict(bgr)
     cv2.imwrite(str(tmp_path / "img.png"), bgr)
@@ -188,7 +188,11 @@ def test_images_of_every_kind_give_the_same_depth(models, tmp_path):
 def test_predict_batch_mixed_sizes_equals_predict(models):
     _, ckpt, paths = models
     images = [smooth_frame(64, 96, 1), smooth_frame(70, 100, 2), smooth_frame(64, 96, 3)]
-    for est in (load(ckpt), load(paths["image"]), load(paths["frame"])):
+    for est in (
+        load(ckpt, precision="fp32", backend=None),
+        load(paths["image"], precision="fp32", backend=None),
+        load(paths["frame"], precision="fp32", backend=None),
+    ):
         batch = est.predict_batch(images, batch_size=2)
         assert [d.shape for d in batch] == [(64, 96), (70, 100), (64, 96)]
         for image, depth in zip(images, batch):
@@ -199,12 +203,14 @@ def test_flip_tta_is_the_inference_paths_on_every_backend(models):
     net, ckpt, paths = models
     frame = smooth_frame(70, 100)
     ref = predict_depth(net, frame_to_tensor(frame), flip_tta=True, resize_to_multiple=True)[0, 0].numpy()
-    torch_est = load(ckpt, flip_tta=True)
+    torch_est = load(ckpt, flip_tta=True, precision="fp32", backend=None)
     np.testing.assert_allclose(torch_est.predict(frame), ref, atol=1e-5)
     plain = torch_est.predict(frame, flip_tta=False)
     assert np.abs(plain - ref).max() > 1e-4  # TTA changes the map
     for path in paths.values():
-        np.testing.assert_allclose(load(path).predict(frame, flip_tta=True), ref, atol=1e-3)
+        np.testing.assert_allclose(
+            load(path, precision="fp32", backend=None).predict(frame, flip_tta=True), ref, atol=1e-3
+        )
 
 
 def test_predict_returns_the_networks_depth_for_a_model_exported_with_a_correction(models, tmp_path):
@@ -214,19 +220,21 @@ def test_predict_returns_the_networks_depth_for_a_model_exported_with_a_correcti
     corrected = tmp_path / "corrected.onnx"
     export_onnx(net, corrected, correction=LinearCorrection(0.25, 1.5))
     frame = smooth_frame(64, 96)
-    raw = load(paths["image"]).predict(frame)
-    assert load(corrected).meta.correction is not None
-    np.testing.assert_allclose(load(corrected).predict(frame), raw, atol=1e-5)
-    np.testing.assert_allclose(load(corrected).predict_batch([frame, frame])[1], raw, atol=1e-5)
+    raw = load(paths["image"], precision="fp32", backend=None).predict(frame)
+    assert load(corrected, precision="fp32", backend=None).meta.correction is not None
+    np.testing.assert_allclose(load(corrected, precision="fp32", backend=None).predict(frame), raw, atol=1e-5)
+    np.testing.assert_allclose(
+        load(corrected, precision="fp32", backend=None).predict_batch([frame, frame])[1], raw, atol=1e-5
+    )
 
 
 def test_load_dispatch_devices_and_precisions(models, tmp_path):
     net, ckpt, paths = models
-    est = load(ckpt)
+    est = load(ckpt, precision="fp32", backend=None)
     assert isinstance(est, DepthEstimator) and isinstance(est.backend, TorchDepthModel)
     assert est.max_depth == net.config.max_depth and est.meta.model_name == "depthnet_b0"
     assert "PyTorch cpu fp32" in est.providers and "depthnet_b0" in repr(est)
-    assert isinstance(load(net).backend, TorchDepthModel)
+    assert isinstance(load(net, precision="fp32", backend=None).backend, TorchDepthModel)
     bf16 = load(ckpt, precision="bf16")
     frame = smooth_frame(64, 96)
     rel = np.mean(np.abs(bf16.predict(frame) - est.predict(frame)) / est.predict(frame))
@@ -238,15 +246,15 @@ def test_load_dispatch_devices_and_precisions(models, tmp_path):
     variant.write_bytes(paths["image"].read_bytes())  # stands in for the exported fp16 variant
     assert load(paths["image"], precision="fp16").path == variant
     with pytest.raises(ValueError, match="not available for ONNX variants"):
-        load(paths["image"], precision="bf16")
+        load(paths["image"], precision="bf16", backend="onnxruntime")
     with pytest.raises(ValueError, match="ONNX model runs on cpu, cuda or tensorrt"):
-        load(paths["image"], device="cuda:1")
+        load(paths["image"], device="cuda:1", precision="fp32", backend=None)
     with pytest.raises(FileNotFoundError):
-        load(tmp_path / "missing.onnx")
+        load(tmp_path / "missing.onnx", precision="fp32", backend=None)
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
-        load(tmp_path / "missing.pt")
+        load(tmp_path / "missing.pt", precision="fp32", backend=None)
     with pytest.raises(ValueError, match="max_side"):
-        load(ckpt, max_side=8)
+        load(ckpt, max_side=8, precision="fp32", backend=None)
 
 
 def test_a_saved_model_folder_goes_through_from_pretrained(models, tmp_path, monkeypatch):
@@ -257,20 +265,26 @@ def test_a_saved_model_folder_goes_through_from_pretrained(models, tmp_path, mon
     folder.mkdir()
     seen = []
     monkeypatch.setattr(depthnet, "from_pretrained", lambda path: seen.append(path) or net, raising=False)
-    est = load(folder, flip_tta=True)
+    est = load(folder, flip_tta=True, precision="fp32", backend=None)
     assert seen == [folder] and isinstance(est.backend, TorchDepthModel) and est.path == folder
     frame = smooth_frame(64, 96)
-    np.testing.assert_allclose(est.predict(frame), load(ckpt, flip_tta=True).predict(frame), atol=1e-6)
+    np.testing.assert_allclose(
+        est.predict(frame),
+        load(ckpt, flip_tta=True, precision="fp32", backend=None).predict(frame),
+        atol=1e-6,
+    )
 
 
 def test_max_side_shrinks_the_network_input_and_returns_the_input_size(models):
     _, ckpt, _ = models
     frame = smooth_frame(128, 192)
-    small = load(ckpt, max_side=96)
+    small = load(ckpt, max_side=96, precision="fp32", backend=None)
     depth = small.predict(frame)
     assert depth.shape == (128, 192)
     shrunk = cv2.resize(frame, (96, 64), interpolation=cv2.INTER_AREA)
-    expected = cv2.resize(load(ckpt).predict(shrunk), (192, 128), interpolation=cv2.INTER_LINEAR)
+    expected = cv2.resize(
+        load(ckpt, precision="fp32", backend=None).predict(shrunk), (192, 128), interpolation=cv2.INTER_LINEAR
+    )
     np.testing.assert_allclose(depth, expected, atol=1e-5)
 
 
@@ -288,7 +302,7 @@ CHILD = textwrap.dedent(
     import depthnet.api, depthnet.predict.images
 
     model, image, out = sys.argv[1:]
-    est = depthnet.api.load(model)
+    est = depthnet.api.load(model)  # auto: still torch-free
     depth = est.predict(np.full((50, 70, 3), 128, np.uint8), flip_tta=True)
     rc = depthnet.predict.images.main(["--model", model, "--input", image, "--out", out, "--quiet",
                                        "--format", "png16,npy,color,ply"])
@@ -325,7 +339,10 @@ def test_openvino_backend_agrees_with_onnx_runtime_at_odd_sizes(models, export, 
     from depthnet.runtime.openvino_runtime import OpenVinoDepthModel
 
     _, _, paths = models
-    ort_est, ov_est = load(paths[export]), load(paths[export], backend="openvino")
+    ort_est, ov_est = (
+        load(paths[export], precision="fp32", backend=None),
+        load(paths[export], precision="fp32", backend="openvino"),
+    )
     assert isinstance(ov_est.backend, OpenVinoDepthModel) and ov_est.providers[0].startswith("OpenVINO")
     frames = [smooth_frame(*size, seed=i) for i, size in enumerate(ODD_SIZES)]
     for frame, a, b in zip(frames, ort_est.predict_batch(frames), ov_est.predict_batch(frames)):
@@ -336,6 +353,7 @@ def test_openvino_backend_agrees_with_onnx_runtime_at_odd_sizes(models, export, 
     image = tmp_path / "in.png"
     cv2.imwrite(str(image), frames[0])
     out = tmp_path / "out"
-    argv = ["--model", str(paths[export]), "--backend", "openvino", "--input", str(image), "--out", str(out)]
+    argv = ["--model", str(paths[export]), "--backend", "openvino", "--precision", "fp32"]
+    argv += ["--input", str(image), "--out", str(out)]
     assert predict_main([*argv, "--format", "npy", "--quiet"]) == 0
     np.testing.assert_allclose(np.load(out / "in.depth.npy"), ov_est.predict(frames[0]), atol=1e-5)

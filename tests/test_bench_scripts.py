@@ -108,8 +108,13 @@ def test_deploy_bench_records_every_path_with_its_floor_error_and_recommendation
     ]
     assert _load("deploy").main(argv) == 0
     result = json.loads(out.read_text())
-    assert set(result["peaks"]) >= {"fp32", "bf16"} and all(v > 0 for v in result["peaks"].values())
+    assert "fp32" in result["peaks"] and all(v > 0 for v in result["peaks"].values())
     assert result["machine"]["cpu"] and len(result["load_average"]) == 2
+    features = result["machine"]["cpu_features"]
+    assert features["cpu_class"] and "physical" in result["floors"]
+    # bf16 is measured where the CPU runs it natively, else skipped with a note (not emulated)
+    assert ("bf16" in result["peaks"]) == bool(features["native_bf16"])
+    assert features["native_bf16"] or any("bf16 floor skipped" in n for n in result["notes"])
     paths = result["paths"]
     for label, rec in paths.items():
         assert all(k in rec for k in PATH_FIELDS), label
@@ -120,8 +125,8 @@ def test_deploy_bench_records_every_path_with_its_floor_error_and_recommendation
         assert result["reference"] == "transformers GLPN-B4 eager"
         assert any("faster than transformers GLPN-B4 eager" in t for t in result["targets"])
     assert paths["depthnet_b0 ORT fp32"]["abs_rel"] == 0.0  # the fp32 reference itself
-    assert paths["depthnet_b0 @48x80 OpenVINO bf16"]["size"] == [48, 80]
-    assert paths["depthnet_b0 @48x80 OpenVINO bf16"]["network_size"] == [64, 64]
+    assert paths["depthnet_b0 @48x80 OpenVINO fp32"]["size"] == [48, 80]
+    assert paths["depthnet_b0 @48x80 OpenVINO fp32"]["network_size"] == [64, 64]
     assert {r["backend"] for r in paths.values()} >= {"pytorch", "onnxruntime", "openvino"}
     groups = {(r["model"], tuple(r["size"])) for r in paths.values() if r["abs_rel"] is not None}
     recommended = [(r["model"], tuple(r["size"])) for r in paths.values() if r["recommended"]]
@@ -133,6 +138,36 @@ def test_deploy_bench_records_every_path_with_its_floor_error_and_recommendation
     assert "decoder/head" in next(iter(result["profiles"].values()))["by_module"]
     text = md.read_text()
     assert "Floors (best of several matmuls)" in text and "| depthnet_b0 | 48x80 | 64x64 |" in text
+
+
+def test_deploy_bench_quick_at_a_tiny_size(tmp_path, capsys):
+    """``--quick`` at 64x96 (depthnet_b0 as both models): progress per stage, the fp32 and int8
+    paths, the auto path marked, the floors with the physical peak, the CPU's features."""
+    pytest.importorskip("openvino")
+    out = tmp_path / "quick.json"
+    argv = ["--quick", "--model", "depthnet_b0", "--sweep-models", "", "--height", "64", "--width", "96"]
+    argv += ["--no-glpn", "--runs", "1", "--floor-size", "256", "--floor-max-s", "0.05"]
+    argv += ["--workdir", str(tmp_path), "--json", str(out)]
+    assert _load("deploy").main(argv) == 0
+    printed = capsys.readouterr().out
+    for stage in range(1, 6):
+        assert f"stage {stage}/5" in printed
+    assert "load " in printed and "done in" in printed
+    result = json.loads(out.read_text())
+    assert result["quick"] and result["size"] == [64, 96]
+    paths = result["paths"]
+    for rec in paths.values():
+        assert all(k in rec for k in PATH_FIELDS)
+    kinds = {(r["backend"], r["precision"]) for r in paths.values()}
+    assert {("pytorch", "fp32"), ("onnxruntime", "fp32"), ("openvino", "fp32")} <= kinds
+    assert {("onnxruntime", "int8"), ("openvino", "int8")} <= kinds
+    auto = [r for r in paths.values() if r.get("auto")]
+    assert len(auto) == 1 and (auto[0]["backend"], auto[0]["precision"]) == (
+        result["auto"]["backend"],
+        result["auto"]["precision"],
+    )  # random weights: int8 is never auto
+    assert result["floors"]["physical"]["fp32"] > 0 and result["machine"]["cpu_features"]["class_label"]
+    assert any(t.startswith("int8 target") for t in result["targets"])
 
 
 def test_deploy_bench_recommends_int8_only_on_trained_weights():

@@ -34,7 +34,7 @@ _DEPLOY = importlib.util.find_spec("depthnet.station")
 HAS_DEPLOY = _DEPLOY is not None and any(
     Path(p).is_relative_to(ROOT) for p in _DEPLOY.submodule_search_locations or ()
 )
-BASE_DEPENDENCIES = {"numpy", "opencv-python-headless", "onnxruntime", "pyyaml", "tqdm"}
+BASE_DEPENDENCIES = {"numpy", "opencv-python-headless", "onnxruntime", "py-cpuinfo", "pyyaml", "tqdm"}
 TWO_STEPS = [*TINY, "trainer.max_steps=2", "trainer.val_every_steps=null", "logger.image_every_steps=null"]
 IGNORE = shutil.ignore_patterns(
     ".git",

@@ -110,6 +110,7 @@ class Report:
     processed: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     frames: int = 0
+    runtime: str = ""  # the backend and precision that ran, and why (``auto``)
 
 
 def _is_media(path: Path) -> bool:
@@ -315,14 +316,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N | tensorrt (ONNX)")
     p.add_argument(
         "--backend",
-        choices=("onnxruntime", "openvino", "torch"),
-        default=None,
-        help="runtime (default: by the model: .onnx onnxruntime, .xml openvino, else torch)",
+        choices=("auto", "onnxruntime", "openvino", "torch"),
+        default="auto",
+        help="runtime; auto (default): OpenVINO for an exported model where installed, else onnxruntime; "
+        "torch for a checkpoint (depthnet info shows the choice)",
     )
     p.add_argument(
         "--precision",
-        default=None,
-        help="fp32 | bf16 (PyTorch, OpenVINO); an exported variant for ONNX Runtime",
+        default="auto",
+        help="auto (default: bf16 where the CPU runs it natively, a measured int8 variant, else fp32) | "
+        "fp32 | bf16 (PyTorch, OpenVINO); an exported variant for ONNX Runtime",
     )
     p.add_argument("--flip-tta", action="store_true", help="average with the mirrored image's prediction")
     p.add_argument("--max-side", type=int, help="shrink inputs whose longer side exceeds this first")
@@ -369,6 +372,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ValueError, ModelInputError, ProviderUnavailableError) as e:
         print(f"depthnet predict: cannot load --model {args.model}: {e}", file=sys.stderr)
         return EXIT_USAGE
+    report.runtime = est.choice.line() if est.choice is not None else ", ".join(est.providers)
+    print(f"depthnet predict: {report.runtime}; {', '.join(est.providers)}", file=sys.stderr)
     writer = Writer(
         formats=args.format,
         max_depth=float(args.max_depth or est.max_depth),
@@ -402,7 +407,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _summary(report: Report, out: Path) -> None:
     print(
-        f"depthnet predict: {len(report.processed)} input(s), {report.frames} depth map(s) written to {out}",
+        f"depthnet predict: {len(report.processed)} input(s), {report.frames} depth map(s) written to {out}"
+        + (f" ({report.runtime})" if report.runtime else ""),
         file=sys.stderr,
     )
     if report.skipped:

@@ -4,7 +4,11 @@ Three backends behind one interface (``predict(frame_bgr)``, ``meta``, ``path``,
 ONNX Runtime (`OnnxDepthModel`), OpenVINO (`depthnet.runtime.openvino_runtime.OpenVinoDepthModel`,
 the ``[openvino]`` extra) and PyTorch (`depthnet.runtime.torch_runtime.TorchDepthModel`).
 Torch-free for exported models: torch is imported only when a checkpoint is loaded, openvino
-only when the OpenVINO backend is asked for.
+only when the OpenVINO backend is asked for (or ``auto`` looks whether it is installed).
+
+``backend="auto"`` / ``precision="auto"`` (the command lines' defaults) pick both from the CPU's
+features (`depthnet.runtime.auto.resolve`); the model returned carries the choice in
+``model.choice`` (a `depthnet.runtime.auto.Resolved`: its ``line()`` is the start-up line).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.runtime.openvino_runtime import DEFAULT_STATIC_SIZE, OpenVinoDepthModel
 
 BACKENDS = ("onnxruntime", "openvino", "torch")
+CHOICES = ("auto", *BACKENDS)
 
 
 def default_backend(path: str | Path) -> str:
@@ -41,10 +46,29 @@ def load_deploy_model(
     execution provider (cpu | cuda | tensorrt). ``openvino``: an ``.onnx`` file or an OpenVINO IR
     ``.xml``; ``precision`` is the inference precision (fp32 | bf16, default fp32), ``shape``
     static (compiled for ``size``, default 480x640; None: the first frame's size) or dynamic,
-    ``cache_dir`` the compiled-model cache (default: next to the model); CPU only. ``torch``: a depthnet checkpoint; ``precision`` a PyTorch
-    inference precision of `depthnet.precision` (fp32 | bf16), ``provider`` the device (cpu | cuda).
+    ``cache_dir`` the compiled-model cache (default: next to the model); CPU only. ``torch``: a
+    depthnet checkpoint; ``precision`` a PyTorch inference precision of `depthnet.precision`
+    (fp32 | bf16), ``provider`` the device (cpu | cuda). ``auto`` for either: see the module
+    docstring (on a GPU provider, ``auto`` keeps the file's backend and fp32: the choice is the CPU's).
     """
     path = Path(path)
+    choice = None
+    if "auto" in (backend, precision):
+        from depthnet.runtime.auto import resolve
+
+        if provider != "cpu":
+            backend = None if backend == "auto" else backend
+            precision = None if precision == "auto" else precision
+        else:
+            choice = resolve(path, backend, precision, where="--precision")
+            backend, path = choice.backend, choice.path
+            precision = None if choice.backend == "onnxruntime" else choice.hint
+    model = _load(path, provider, threads, precision, backend, cache_dir, shape, size)
+    model.choice = choice
+    return model
+
+
+def _load(path, provider, threads, precision, backend, cache_dir, shape, size):
     backend = backend or default_backend(path)
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")

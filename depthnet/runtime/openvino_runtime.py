@@ -14,6 +14,7 @@ model file itself is not cached).
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -50,6 +51,12 @@ def openvino_available() -> bool:
     except ImportError:
         return False
     return True
+
+
+@functools.cache
+def shared_core():
+    """One OpenVINO ``Core`` for the whole process (its plugins and properties load once)."""
+    return _openvino().Core()
 
 
 def _openvino():

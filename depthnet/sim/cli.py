@@ -68,10 +68,22 @@ def depth_source(cfg: Any):
     from depthnet.runtime.loader import load_deploy_model
 
     model = load_deploy_model(
-        cfg.model_path, provider=cfg.provider, threads=cfg.threads, precision=cfg.precision
+        cfg.model_path,
+        provider=cfg.provider,
+        threads=cfg.threads,
+        precision=cfg.get("precision", "auto"),
+        backend=cfg.get("backend", "auto"),
     )
+    if model.choice is not None:
+        print(f"[simulate] depth model: {model.choice.line()}")
     correction = LinearCorrection.from_yaml(cfg.calibration) if cfg.calibration else None
     return ModelDepth(model, correction)
+
+
+def _runtime_choice(depth) -> dict[str, Any] | None:
+    """How the depth model's backend and precision were chosen (`depthnet.runtime.auto.Resolved`)."""
+    choice = getattr(getattr(depth, "model", None), "choice", None)
+    return None if choice is None else choice.to_dict()
 
 
 def detector_for(cfg: Any):
@@ -117,6 +129,7 @@ def simulate(
         scenario=sim_cfg.name,
         depth=sim.depth.name,
         correction=getattr(sim.depth, "correction_desc", None),
+        runtime=_runtime_choice(depth),
         detector=None if detector is None else str(detector.path),
         readout=sim_cfg.readout,
         image_size=list(sim_cfg.image_size),

@@ -4,10 +4,12 @@
         [--calibration calib.yaml] [--pitch DEG] [--mount-offset DEG] [--focal PX]
         [--readout {17pt,d_min,d_avg,d_median}] [--camera-height M] [--out out.jsonl]
         [--video out.mp4] [--max-frames N] [--log FILE]
-    python export/ground_station.py --model RUN/checkpoints/best.pt --precision bf16 --source SRC ...
+    python export/ground_station.py --model RUN/checkpoints/best.pt --source SRC ...
 
-``--model`` may also be a depthnet checkpoint, run by PyTorch through the same inference path
-(``--precision bf16``: the fastest reduced-precision path on CPUs with AMX, docs/deployment.md).
+``--model`` may also be a depthnet checkpoint, run by PyTorch through the same inference path.
+``--backend auto --precision auto`` (the defaults) choose from the CPU's features
+(`depthnet.runtime.auto`: bf16 only where it is native); the choice is logged at start-up and
+written in the summary.
 An ONNX model runs without PyTorch.
 
 SRC: a video file, an image folder, a camera index (0), a stream URL, or ``synthetic``
@@ -49,7 +51,7 @@ from depthnet.errors import (
 from depthnet.files import check_output_path
 from depthnet.logs import LogWriter, logging_to
 from depthnet.precision import names
-from depthnet.runtime.loader import BACKENDS, load_deploy_model
+from depthnet.runtime.loader import CHOICES, load_deploy_model
 from depthnet.station.boxes import DEFAULT_FPS, BoxesFileError
 from depthnet.station.options import add_live_arguments, build_tracking, close_live, open_boxes
 from depthnet.station.runner import RunnerOptions, run
@@ -102,17 +104,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--precision",
-        default=None,
-        choices=names("torch_inference"),
-        help="PyTorch (checkpoints) or OpenVINO inference precision (bf16: fastest on CPUs with AMX/AVX-512-BF16; "
-        "default fp32); an ONNX Runtime model's precision is fixed at export",
+        default="auto",
+        choices=["auto", *names("torch_inference")],
+        help="PyTorch (checkpoints) or OpenVINO inference precision; auto (default): bf16 where the CPU "
+        "runs it natively (AMX-BF16 / AVX512-BF16), a measured int8 variant where one is beside the model, "
+        "else fp32 (depthnet info shows the choice); an ONNX Runtime model's precision is fixed at export",
     )
     p.add_argument(
         "--backend",
-        default=None,
-        choices=BACKENDS,
-        help="runtime: onnxruntime (default for .onnx), openvino (.onnx or OpenVINO IR .xml, default for .xml; "
-        "compiled at the first frame's size and cached next to the model) or torch (checkpoints); docs/runtime.md",
+        default="auto",
+        choices=CHOICES,
+        help="runtime: auto (default: OpenVINO for an exported model where installed, the fastest measured on "
+        "every CPU class, else onnxruntime; torch for a checkpoint), onnxruntime, openvino (.onnx or "
+        "OpenVINO IR .xml; compiled at the first frame's size and cached next to the model) or torch "
+        "(checkpoints); docs/runtime.md",
     )
     p.add_argument(
         "--source", required=True, help="video file | image folder | camera index | stream URL | synthetic"
@@ -324,6 +329,8 @@ def _run(args: argparse.Namespace) -> int:
             log_every=args.log_every,
             pipeline={"on": True, "off": False}.get(args.pipeline),
         )
+        if model.choice is not None:
+            log.info(f"[ground-station] {model.choice.line()}")
         log.info(
             f"[ground-station] {model.meta.model_name} {model.meta.precision} ({model.meta.input_dtype} {model.meta.input_layout} input) "
             f"on {', '.join(model.providers)}; source {source.name}"

@@ -179,6 +179,7 @@ def _start(model, source: FrameSource, opts: RunnerOptions, out, video, log) -> 
         correction=correction_desc,
         model=f"{model.meta.model_name} {model.meta.precision} ({model.path.name})",
         providers=model.providers,
+        runtime_choice=choice.line() if (choice := getattr(model, "choice", None)) is not None else "",
         readout=opts.readout,
     )
     depth_range = opts.depth_range or model.meta.max_depth

@@ -54,6 +54,7 @@ class Summary:
     correction: str = "none"
     model: str = ""
     providers: list[str] = field(default_factory=list)
+    runtime_choice: str = ""  # how the backend and precision were chosen (``auto``: the CPU's features)
     live: dict[str, Any] = field(default_factory=dict)  # live loop counters (depthnet.station.live)
     pipeline: bool = False  # the stages ran overlapped (depthnet.station.pipeline)
     stage_ms: dict[str, dict[str, float]] = field(default_factory=dict)  # stage -> mean, p50 (ms), frames
@@ -85,6 +86,7 @@ class Summary:
         lines = [
             f"source      {self.source} ({self.end_reason})",
             f"model       {self.model} on {', '.join(self.providers)}; correction {self.correction}",
+            *([f"runtime     {self.runtime_choice}"] if self.runtime_choice else []),
             f"frames      {self.frames_received} received, {self.frames_processed} processed, {self.frames_skipped} skipped ({reasons})",
             f"rate        publication {f(self.publication_rate_hz, '.2f')} Hz, mean FPS {f(self.mean_fps, '.2f')} "
             f"(1 / mean latency), wall {self.wall_s:.1f} s",

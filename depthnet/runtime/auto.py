@@ -1,0 +1,180 @@
+"""``backend="auto"`` and ``precision="auto"`` for one model file: `resolve` (torch-free).
+
+`depthnet.runtime.cpu.choose` decides from the CPU's report; this module supplies the rest of
+what it needs for a file: the model's kind (checkpoint, ONNX, OpenVINO IR), the runtimes
+installed, and the int8 variants next to the model whose error was measured. An int8 variant
+counts only with its error record, ``<variant stem>.error.json`` beside it (``{"abs_rel":
+0.004, ...}``, a fraction against the fp32 model, written by `write_error_record`: the NNCF
+quantiser and ``bench/deploy.py --ckpt`` write one), and only within `INT8_MAX_ABS_REL`.
+
+Variants looked for, next to ``model.onnx``: ``model.int8_nncf.xml`` (NNCF, OpenVINO) and
+``model.int8_static.onnx`` (static QDQ, ONNX Runtime).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from depthnet.runtime.cpu import AUTO, CpuFeatures, choose, detect, warn_emulated
+
+INT8_MAX_ABS_REL = 0.01  # 1 % abs rel against fp32
+INT8_VARIANTS = {"openvino": ("int8_nncf", ".xml"), "onnxruntime": ("int8_static", ".onnx")}
+
+
+def model_kind(path: str | Path) -> str:
+    """checkpoint (a file PyTorch loads, or a saved model folder) | onnx | openvino_ir."""
+    path = Path(path)
+    return {".onnx": "onnx", ".xml": "openvino_ir"}.get(path.suffix.lower(), "checkpoint")
+
+
+def installed_backends() -> set[str]:
+    """The runtimes importable here: onnxruntime (a base dependency), openvino, torch."""
+    return {"onnxruntime"} | {m for m in ("openvino", "torch") if importlib.util.find_spec(m) is not None}
+
+
+def variant_path(onnx_path: str | Path, backend: str) -> Path:
+    """``model.onnx`` -> the int8 variant `backend` runs (``model.int8_nncf.xml`` | ``model.int8_static.onnx``)."""
+    onnx_path = Path(onnx_path)
+    name, suffix = INT8_VARIANTS[backend]
+    return onnx_path.with_name(f"{onnx_path.stem}.{name}{suffix}")
+
+
+def error_record_path(variant: str | Path) -> Path:
+    variant = Path(variant)
+    return variant.with_name(f"{variant.stem}.error.json")
+
+
+def write_error_record(variant: str | Path, errors: dict[str, Any], **extra: Any) -> Path:
+    """Write the measured error of an int8 variant (``abs_rel`` required) next to it."""
+    if "abs_rel" not in errors:
+        raise ValueError("an error record needs abs_rel")
+    path = error_record_path(variant)
+    path.write_text(json.dumps({**{k: v for k, v in errors.items()}, **extra}, indent=2, default=str))
+    return path
+
+
+def measured_int8(onnx_path: str | Path) -> dict[str, float]:
+    """Backend -> abs rel of the int8 variants beside `onnx_path` whose error was measured and is
+    within `INT8_MAX_ABS_REL` (a variant without a readable record is not counted)."""
+    out = {}
+    for backend in INT8_VARIANTS:
+        variant = variant_path(onnx_path, backend)
+        record = error_record_path(variant)
+        if not (variant.is_file() and record.is_file()):
+            continue
+        try:
+            abs_rel = float(json.loads(record.read_text())["abs_rel"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if 0 <= abs_rel <= INT8_MAX_ABS_REL:
+            out[backend] = abs_rel
+    return out
+
+
+@dataclass
+class Resolved:
+    """What runs: ``backend``, ``precision`` (fp32 | bf16 | int8 | an ONNX Runtime variant),
+    ``path`` (the file: an int8 variant's for int8), ``hint`` (OpenVINO's float precision, the
+    PyTorch precision; fp32 for ONNX Runtime, whose precision is the file's), ``reason``, and
+    which of the two were ``auto``."""
+
+    backend: str
+    precision: str
+    path: Path
+    hint: str
+    reason: str
+    auto_backend: bool
+    auto_precision: bool
+
+    def line(self) -> str:
+        """The start-up line: ``backend=openvino (auto) precision=bf16 (auto): <reason>``."""
+        b = f"backend={self.backend}{' (auto)' if self.auto_backend else ''}"
+        p = f"precision={self.precision}{' (auto)' if self.auto_precision else ''}"
+        return f"{b} {p}: {self.reason}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "backend": self.backend,
+            "precision": self.precision,
+            "path": str(self.path),
+            "auto_backend": self.auto_backend,
+            "auto_precision": self.auto_precision,
+            "reason": self.reason,
+        }
+
+
+def _float_hint(features: CpuFeatures) -> str:
+    return "bf16" if features.native_bf16 else "fp32"
+
+
+def resolve(
+    model_path: str | Path,
+    backend: str | None = AUTO,
+    precision: str | None = AUTO,
+    *,
+    features: CpuFeatures | None = None,
+    installed: set[str] | None = None,
+    where: str = "",
+) -> Resolved:
+    """The backend, precision and file that run `model_path`.
+
+    ``auto`` (either or both): `depthnet.runtime.cpu.choose` on this CPU. None keeps the
+    rule from before ``auto``: the backend by the file (``.onnx`` ONNX Runtime, ``.xml``
+    OpenVINO, else PyTorch), fp32. An explicit precision the CPU only emulates warns once
+    (`warn_emulated`; ``where`` names the flag or argument in the warning)."""
+    path = Path(model_path)
+    kind = model_kind(path)
+    auto_b, auto_p = backend == AUTO, precision == AUTO
+    if not (auto_b or auto_p):
+        if precision is not None and features is None:
+            features = detect()
+        if precision is not None:
+            warn_emulated(features, str(precision), where)
+        b = backend or {"onnx": "onnxruntime", "openvino_ir": "openvino"}.get(kind, "torch")
+        p = precision or "fp32"
+        return Resolved(b, p, path, p, "as asked", False, False)
+    features = features or detect()
+    installed = installed_backends() if installed is None else set(installed)
+    int8 = measured_int8(path) if kind == "onnx" else {}
+    if auto_b and auto_p:
+        c = choose(features, installed, kind, set(int8))
+        b, p, reason = c
+    elif auto_p:  # a backend was named
+        b = backend or {"onnx": "onnxruntime", "openvino_ir": "openvino"}.get(kind, "torch")
+        c = choose(features, {b}, kind, set(int8) & {b})
+        p, reason = c.precision, c.reason
+        if b == "onnxruntime" and p == "bf16":
+            p, reason = "fp32", f"{features.class_label}: ONNX Runtime runs the file's precision (fp32)"
+        reason = f"{reason} (backend {b} as asked)"
+    else:  # a precision was named (or None: fp32)
+        p = precision or "fp32"
+        warn_emulated(features, p, where)
+        if kind == "onnx":
+            ort_only = p not in ("fp32", "bf16", "int8")
+            if p == "int8":
+                b = next(
+                    (k for k in ("openvino", "onnxruntime") if k in int8 and k in installed), "onnxruntime"
+                )
+            else:
+                b = "openvino" if "openvino" in installed and not ort_only else "onnxruntime"
+        else:
+            b = "openvino" if kind == "openvino_ir" else "torch"
+        reason = f"{features.class_label}: {b} for precision {p} (as asked)"
+    if p == "int8" and kind == "onnx":
+        return Resolved(
+            b,
+            "int8",
+            variant_path(path, b),
+            _float_hint(features) if b == "openvino" else "fp32",
+            f"{reason}; abs rel {100 * int8.get(b, float('nan')):.2f} % vs fp32",
+            auto_b,
+            auto_p,
+        )
+    hint = p if p in ("fp32", "bf16") else "fp32"
+    if b == "onnxruntime":
+        hint = "fp32"
+    return Resolved(b, p, path, hint, reason, auto_b, auto_p)

@@ -1,0 +1,226 @@
+"""The CPU's features and the ``auto`` choice, with the CPU's reports faked: the three CPU classes
+of docs/benchmarks.md (AMX Xeon, AVX-512 with BF16, AVX2 only) and aarch64, each as py-cpuinfo
+and OpenVINO report it; the int8 variant records; the emulated-precision warning; ``depthnet
+info`` on this machine without torch."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import pytest
+
+from depthnet.runtime import auto, cpu
+from depthnet.runtime.cpu import choose, from_reports
+
+ROOT = Path(__file__).resolve().parents[1]
+ALL = {"onnxruntime", "openvino", "torch"}
+
+
+def report(flags, name="CPU", hz=2.45e9, arch="x86_64"):
+    return {
+        "flags": list(flags),
+        "brand_raw": name,
+        "hz_advertised": [hz, 0],
+        "arch_string_raw": arch,
+        "count": 2,
+    }
+
+
+BASE = ["fpu", "sse4_2", "avx", "avx2", "fma", "f16c"]
+AVX512 = BASE + ["avx512f", "avx512bw", "avx512vl", "avx512dq"]
+# the machines of the issue and the docs, as py-cpuinfo spells their flags
+XEON_AMX = report(
+    AVX512 + ["avx512_vnni", "avx512vnni", "avx512_bf16", "avx512_fp16", "amx_bf16", "amx_int8", "amx_tile"],
+    "Intel(R) Xeon(R) Processor",
+)
+ZEN5 = report(AVX512 + ["avx512_vnni", "avx512vnni", "avx512_bf16", "avx_vnni"], "AMD EPYC", 2.6e9)
+ZEN2 = report(BASE, "AMD EPYC 7B12")
+GRAVITON3 = report(["fp", "asimd", "asimddp", "sve", "bf16", "i8mm"], "Neoverse-V1", 2.6e9, "aarch64")
+
+
+def features(rep, caps=("FP32", "INT8", "BIN"), cores=2):
+    return from_reports(rep, caps, None, cores=cores, logical=cores)
+
+
+def test_each_cpu_class_is_named_with_its_native_features():
+    amx = features(XEON_AMX, ("BF16", "FP32", "INT8", "FP16"))
+    zen5 = features(ZEN5, ("BF16", "FP32", "INT8"))
+    avx2 = features(ZEN2)
+    arm = features(GRAVITON3)
+    assert (amx.cpu_class, amx.native_bf16, amx.int8_dot) == ("amx", "AMX-BF16", "AMX-INT8")
+    assert (zen5.cpu_class, zen5.native_bf16, zen5.int8_dot) == ("avx512_bf16", "AVX512-BF16", "AVX512-VNNI")
+    assert (avx2.cpu_class, avx2.native_bf16, avx2.int8_dot, avx2.vector) == ("avx2", None, None, "AVX2")
+    assert (arm.cpu_class, arm.native_bf16, arm.int8_dot, arm.vector) == (
+        "arm",
+        "ARM BF16",
+        "ARM I8MM",
+        "SVE",
+    )
+    assert avx2.lacks("bf16") == "AMX-BF16 or AVX512-BF16" and zen5.lacks("bf16") is None
+    assert avx2.lacks("fp32") is None and avx2.lacks("int8") is None  # int8 runs, only without dot products
+    # AVX-512 without BF16 (Skylake-SP): its own class, bf16 emulated
+    skx = features(report(AVX512 + ["avx512_vnni"]))
+    assert skx.cpu_class == "avx512" and skx.emulated("bf16") and skx.int8_dot == "AVX512-VNNI"
+    assert amx.sources == ("py-cpuinfo", "openvino")
+
+
+def test_openvino_report_decides_bf16_only_without_flags():
+    no_flags = from_reports(None, ("BF16", "FP32"), None, cores=2, logical=2)
+    assert no_flags.native_bf16 == "BF16 (OpenVINO's report)" and no_flags.sources == ("openvino",)
+    # with py-cpuinfo's flags, an AVX2 CPU is AVX2 whatever an old plugin claims
+    assert features(ZEN2, ("BF16", "FP32")).native_bf16 is None
+
+
+def test_physical_peak_from_lanes_fma_units_cores_and_clock():
+    avx2 = features(ZEN2)  # the issue's 2 cores x 2 FMA x 8 fp32 lanes x 2.45 GHz = 157 GFLOP/s
+    assert avx2.peak_flops("fp32") == pytest.approx(2 * 2 * 2 * 8 * 2.45e9)
+    assert avx2.peak_flops("bf16") is None and avx2.peak_flops("int8") == pytest.approx(2 * avx2.peak_flops())
+    zen5 = features(ZEN5)
+    assert zen5.peak_flops("fp32") == pytest.approx(2 * 2 * 2 * 16 * 2.6e9)
+    assert zen5.peak_flops("bf16") == pytest.approx(2 * zen5.peak_flops()) and zen5.peak_flops(
+        "int8"
+    ) == pytest.approx(4 * zen5.peak_flops())
+    assert features(XEON_AMX).peak_flops("bf16") > 10 * features(XEON_AMX).peak_flops()
+    assert from_reports({"flags": ["avx2"]}, None, cores=1, logical=1).peak_flops() is None  # no clock
+    rec = zen5.to_dict()
+    assert rec["cpu_class"] == "avx512_bf16" and rec["peak_gflops"]["fp32"] == pytest.approx(332.8)
+    json.dumps(rec)
+
+
+@pytest.mark.parametrize(
+    "rep, kind, int8, expected",
+    [
+        (ZEN2, "onnx", (), ("openvino", "fp32")),  # AVX2: OpenVINO f32 fastest (1401 vs ORT 1505 ms)
+        (ZEN2, "checkpoint", (), ("torch", "fp32")),  # never the emulated bf16 (9x slower)
+        (ZEN2, "onnx", {"openvino"}, ("openvino", "int8")),
+        (ZEN2, "onnx", {"onnxruntime"}, ("onnxruntime", "int8")),
+        (ZEN5, "onnx", (), ("openvino", "bf16")),
+        (ZEN5, "checkpoint", (), ("torch", "bf16")),  # 70 vs 110 ms on depthnet_b0
+        (ZEN5, "onnx", {"openvino"}, ("openvino", "int8")),  # NNCF int8 174 vs bf16 233 ms
+        (XEON_AMX, "onnx", {"openvino"}, ("openvino", "bf16")),  # AMX: bf16 as fast as int8
+        (XEON_AMX, "openvino_ir", (), ("openvino", "bf16")),
+        (GRAVITON3, "checkpoint", (), ("torch", "bf16")),
+    ],
+)
+def test_choose_per_cpu_class(rep, kind, int8, expected):
+    c = choose(features(rep), ALL, kind, int8)
+    assert (c.backend, c.precision) == expected
+    assert features(rep).class_label in c.reason
+
+
+def test_choose_among_installed_runtimes_only():
+    c = choose(features(ZEN5), {"onnxruntime"}, "onnx")
+    assert (c.backend, c.precision) == ("onnxruntime", "fp32") and "not installed" in c.reason
+    c = choose(features(ZEN2), {"onnxruntime"}, "onnx", {"openvino"})  # the NNCF IR needs openvino
+    assert (c.backend, c.precision) == ("onnxruntime", "fp32")
+    with pytest.raises(ValueError, match="model kind"):
+        choose(features(ZEN2), ALL, "tflite")
+
+
+def _fake_onnx(tmp_path) -> Path:
+    path = tmp_path / "m.onnx"
+    path.write_bytes(b"not read by resolve")
+    return path
+
+
+def test_resolve_counts_an_int8_variant_only_with_its_measured_error(tmp_path):
+    onnx = _fake_onnx(tmp_path)
+    f = features(ZEN2)
+    assert auto.resolve(onnx, features=f, installed=ALL).precision == "fp32"
+    xml = auto.variant_path(onnx, "openvino")
+    xml.write_text("<net/>")
+    assert xml.name == "m.int8_nncf.xml"
+    assert auto.resolve(onnx, features=f, installed=ALL).precision == "fp32"  # no error record: not measured
+    auto.write_error_record(xml, {"abs_rel": 0.03})
+    assert auto.measured_int8(onnx) == {}  # 3 %: over the bound
+    auto.write_error_record(xml, {"abs_rel": 0.004, "weights": "trained"})
+    r = auto.resolve(onnx, features=f, installed=ALL)
+    assert (r.backend, r.precision, r.path, r.hint) == ("openvino", "int8", xml, "fp32")
+    assert "0.40 %" in r.reason and r.auto_backend and r.auto_precision
+    assert "backend=openvino (auto) precision=int8 (auto)" in r.line()
+    # on a CPU with native bf16 the float layers of the int8 IR run bf16
+    assert auto.resolve(onnx, features=features(ZEN5), installed=ALL).hint == "bf16"
+    error_file = auto.error_record_path(xml)
+    error_file.write_text("{not json")
+    assert auto.measured_int8(onnx) == {}
+    with pytest.raises(ValueError, match="abs_rel"):
+        auto.write_error_record(xml, {})
+
+
+def test_resolve_with_one_of_the_two_named(tmp_path, monkeypatch):
+    monkeypatch.setattr(cpu, "_WARNED", set())
+    onnx = _fake_onnx(tmp_path)
+    zen5 = features(ZEN5)
+    r = auto.resolve(onnx, "onnxruntime", "auto", features=zen5, installed=ALL)
+    assert (r.backend, r.precision, r.hint) == ("onnxruntime", "fp32", "fp32") and not r.auto_backend
+    r = auto.resolve(onnx, "openvino", "auto", features=zen5, installed=ALL)
+    assert (r.backend, r.precision) == ("openvino", "bf16")
+    r = auto.resolve(onnx, "auto", "fp32", features=zen5, installed=ALL)
+    assert (r.backend, r.precision) == ("openvino", "fp32") and r.auto_backend and not r.auto_precision
+    with pytest.warns(RuntimeWarning, match="AVX512-FP16"):  # ORT's fp16 on a CPU: converted element-wise
+        r = auto.resolve(onnx, "auto", "fp16", features=zen5, installed=ALL)
+    assert r.backend == "onnxruntime"  # an ONNX Runtime variant
+    r = auto.resolve(tmp_path / "best.pt", "auto", "auto", features=features(ZEN2), installed=ALL)
+    assert (r.backend, r.precision) == ("torch", "fp32")
+    r = auto.resolve(onnx, None, None, features=zen5, installed=ALL)  # None: by the file, fp32
+    assert (r.backend, r.precision) == ("onnxruntime", "fp32")
+
+
+def test_an_emulated_precision_warns_once_naming_the_missing_feature(tmp_path, monkeypatch):
+    monkeypatch.setattr(cpu, "_WARNED", set())
+    avx2 = features(ZEN2, cores=2)
+    with pytest.warns(RuntimeWarning, match="no AMX-BF16 or AVX512-BF16") as record:
+        auto.resolve(tmp_path / "best.pt", "auto", "bf16", features=avx2, installed=ALL, where="--precision")
+    assert "precision='auto' picks fp32" in str(record[0].message)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the second time: silent
+        auto.resolve(tmp_path / "best.pt", "torch", "bf16", features=avx2, installed=ALL, where="--precision")
+        auto.resolve(tmp_path / "best.pt", "torch", "bf16", features=features(ZEN5), installed=ALL)  # native
+        auto.resolve(tmp_path / "best.pt", "auto", "fp32", features=avx2, installed=ALL)
+
+
+def test_load_warns_for_bf16_on_a_cpu_without_it(tmp_path, monkeypatch):
+    """`depthnet.load` with an explicit bf16 on a faked AVX2-only CPU: the warning, then the model runs."""
+    torch = pytest.importorskip("torch")
+    import depthnet
+    from depthnet.checkpoint import model_checkpoint, save_checkpoint
+    from depthnet.models import build_model
+
+    torch.manual_seed(0)
+    net = build_model("depthnet_b0", decoder_channels=16).eval()
+    ckpt = tmp_path / "best.pt"
+    save_checkpoint(ckpt, model_checkpoint(net))
+    monkeypatch.setattr(cpu, "_WARNED", set())
+    monkeypatch.setattr(auto, "detect", lambda: features(ZEN2))
+    monkeypatch.setattr(cpu, "detect", lambda *a: features(ZEN2))
+    with pytest.warns(RuntimeWarning, match="AVX512-BF16"):
+        est = depthnet.load(ckpt, precision="bf16")
+    assert "bf16" in est.providers[0]
+    est = depthnet.load(ckpt)  # auto on the faked AVX2 CPU: fp32 on PyTorch
+    assert est.choice.precision == "fp32" and est.choice.backend == "torch" and "fp32" in est.providers[0]
+    monkeypatch.setattr(auto, "detect", lambda: features(ZEN5))
+    assert depthnet.load(ckpt).choice.precision == "bf16"
+
+
+def test_depthnet_info_runs_without_torch():
+    code = (
+        "import sys, json, depthnet.cli\n"
+        "rc = depthnet.cli.main(['info', '--json'])\n"
+        "print(json.dumps({'rc': rc, 'torch': 'torch' in sys.modules}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120, check=True
+    ).stdout
+    rec = json.loads(out[: out.rindex("}\n{") + 2]) if "}\n{" in out else None
+    tail = json.loads(out.strip().splitlines()[-1])
+    assert tail == {"rc": 0, "torch": False}
+    assert rec is not None and rec["cpu"]["cpu_class"] in cpu.CPU_CLASSES
+    assert set(rec["auto"]) == set(cpu.MODEL_KINDS) and rec["versions"]["onnxruntime"]
+    text = subprocess.run(
+        [sys.executable, "-m", "depthnet", "info"], capture_output=True, text=True, cwd=ROOT, timeout=120
+    ).stdout
+    assert "class " in text and "model.onnx  ->" in text and "versions" in text
