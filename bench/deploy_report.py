@@ -44,8 +44,8 @@ def tables(results: dict, main_key: tuple) -> str:
         f"Machine: {describe(m)}. Batch 1, median of {results['runs']} round-robin rounds after {results['warmup']} "
         f"warm-up, {results['pause']:g} s idle before each timed call; load average {load0:.1f} at the start, "
         f"{load1:.1f} at the end (shared cores: compare within this table only); run took {results['bench_s'] / 60:.1f} min.",
-        "Floors (best of several matmuls, the faster runtime's; [per runtime]; physical peak of the CPU's "
-        "report): "
+        "Floors (best of several matmuls): the faster runtime's [each runtime's] (the physical peak of the "
+        "CPU's report): "
         + (
             describe_floors(results["floors"])
             if "floors" in results

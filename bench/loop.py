@@ -57,6 +57,8 @@ from depthnet.sim import SimConfig, Simulation
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, also when loaded by path
 from deploy_paths import cpu_name  # noqa: E402
 
+from depthnet.runtime.cpu import detect  # noqa: E402
+
 STAGES = ("detector", "depth", "readout", "control", "loop")
 
 
@@ -276,6 +278,7 @@ def main(argv=None) -> int:
             json.dumps(
                 {
                     "machine": machine,
+                    "cpu_features": detect().to_dict(),
                     "size": [h, w],
                     "detector": det_desc,
                     "detector_gflops": gflops,

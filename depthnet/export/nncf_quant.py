@@ -179,6 +179,12 @@ def make_nncf_variants(
                 row.update(measure_variant(fp32_path, info["path"], eval_frames, precision))
                 row["recommended"] = bool(row["abs_rel"] <= RECOMMENDED_MAX_ABS_REL and row["nonfinite"] == 0)
             results[f"{variant}+{precision}"] = row
+        measured = [r for k, r in results.items() if k.startswith(f"{variant}+") and "abs_rel" in r]
+        if variant == "int8_nncf" and measured:  # the record `depthnet.runtime.auto` looks for: the worst hint's
+            from depthnet.runtime.auto import write_error_record
+
+            worst = max(measured, key=lambda r: r["abs_rel"])
+            write_error_record(info["path"], worst, frames=len(eval_frames), reference="fp32 ONNX Runtime")
     return results
 
 

@@ -294,6 +294,10 @@ def make_reduced_precision(
                 row.update(measure_precision(fp32_path, dst, eval_frames, provider))
             except Exception as e:  # e.g. an fp16 kernel missing from this ORT build: report, go on
                 row["error"] = f"{type(e).__name__}: {e}"
+        if precision == "int8_static" and "abs_rel" in row:  # what `depthnet.runtime.auto` looks for
+            from depthnet.runtime.auto import write_error_record
+
+            write_error_record(dst, row, frames=len(eval_frames), reference="fp32 ONNX Runtime")
         results[precision] = row
     return results
 
