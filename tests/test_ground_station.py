@@ -603,7 +603,8 @@ def test_readout_option_of_the_cli(models, tmp_path, capsys):
     box = {"x1": 10, "y1": 10, "x2": 50, "y2": 60}
     boxes = write_boxes(tmp_path / "boxes.jsonl", [{"frame": 0, "boxes": [box]}])
     out, summary_path = tmp_path / "out.jsonl", tmp_path / "s.json"
-    argv = ["--model", str(plain), "--source", str(folder), "--boxes", str(boxes), "--out", str(out)]
+    argv = ["--model", str(plain), "--source", str(folder), "--boxes", str(boxes), "--out", str(out),
+            "--backend", "onnxruntime", "--precision", "fp32"]  # the reference below: ORT fp32  # fmt: skip
     assert cli_main(argv + ["--readout", "d_median", "--summary", str(summary_path)]) == 0
     depth = OnnxDepthModel(plain).predict(image)
     (rec,) = read_jsonl(out)[0]["boxes"]

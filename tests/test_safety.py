@@ -329,7 +329,8 @@ def test_one_home_of_the_defaults():
     from depthnet.station.cli import build_parser
 
     doc = yaml.safe_load((ROOT / "configs" / "control" / "default.yaml").read_text())
-    assert set(doc["controller"]) == {f.name for f in fields(ControllerConfig)} | {"preset"}
+    # the target policy is simulate's top-level `target` key (the ground station's --target)
+    assert set(doc["controller"]) == {f.name for f in fields(ControllerConfig)} - {"target"} | {"preset"}
     assert set(doc["safety"]) == {f.name for f in fields(SafetyConfig)}
     assert all(v is None for k, v in doc["controller"].items() if k != "preset")
     assert all(v is None for v in doc["safety"].values())

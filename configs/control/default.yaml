@@ -19,6 +19,9 @@ controller:              # depthnet.follow.controller.ControllerConfig (the pape
   search_wait_s: null    # s between search rotations
   iou_keep: null         # IoU that keeps the last target
   frame: null            # map (odometry: the simulator's pose) | body
+  follow_ids: null       # follow one track id (null: true when the tracker runs, sim.tracker)
+  id_memory: null        # steps a lost target's id stays wanted (null: the tracker's track_buffer)
+  # the target policy is the top-level key `target` (the ground station's --target)
 
 safety:                  # depthnet.follow.safety.SafetyConfig (the supervisor between controller and drone)
   max_speed: null        # m/s, the fastest setpoint; a position setpoint at most max_speed x 1 s away

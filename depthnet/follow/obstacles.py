@@ -20,10 +20,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from depthnet.follow.measure import bearing_rad
+
 
 def half_fov(width: int, focal: float) -> float:
     """Half the horizontal field of view (rad) of a ``width``-pixel image at ``focal`` px."""
-    return math.atan2(width / 2.0, float(focal))
+    return bearing_rad((0.0, 0.0, 0.0, 0.0), width, focal)  # the bearing of the left edge
 
 
 def obstacle_points(

@@ -102,7 +102,7 @@ class SafetyConfig:
     obstacle_memory_s: float = 10.0  # s an obstacle point out of view is remembered (map frame)
 
     def __post_init__(self) -> None:
-        from depthnet.follow.config import check_safety_values
+        from depthnet.follow.checks import check_safety_values
 
         for name, value in check_safety_values(asdict(self), lambda n: f"safety.{n}").items():
             setattr(self, name, value)
