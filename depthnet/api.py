@@ -29,11 +29,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-import depthnet
-from depthnet.errors import InputError, ModelInputError
-from depthnet.precision import get_precision
+from depthnet.errors import InputError
 from depthnet.runtime.frames import IMAGE_EXTENSIONS, as_bgr, depth_at
-from depthnet.runtime.onnx_runtime import OnnxDepthModel
 
 __all__ = ["COLORS", "IMAGE_EXTENSIONS", "DepthEstimator", "ImageError", "load", "read_image", "to_bgr"]
 
@@ -179,30 +176,6 @@ class DepthEstimator:
         return np.ascontiguousarray(depth, dtype=np.float32)
 
 
-def _onnx_provider(device: str) -> str:
-    key = str(device).lower()
-    if key in ("cpu", "cuda", "tensorrt"):
-        return key
-    if key == "cuda:0":
-        return "cuda"
-    raise ValueError(
-        f"device {device!r}: an ONNX model runs on cpu, cuda or tensorrt (pick the GPU with CUDA_VISIBLE_DEVICES)"
-    )
-
-
-def _onnx_variant(path: Path, precision: str | None) -> Path:
-    """The file of an exported precision: ``model.onnx`` itself for fp32, ``model.<precision>.onnx`` else."""
-    if precision is None or get_precision(precision, key="precision").name == "fp32":
-        return path
-    name = get_precision(precision, "onnx_variant", key="precision").name
-    variant = path.with_name(f"{path.stem}.{name}{path.suffix}")
-    if not variant.is_file():
-        raise FileNotFoundError(
-            f"{variant}: no {name} variant next to {path.name}; export it with precisions=[{name}]"
-        )
-    return variant
-
-
 def load(
     model,
     device: str = "cpu",
@@ -215,104 +188,51 @@ def load(
 ) -> DepthEstimator:
     """A `DepthEstimator` for a checkpoint, an ONNX file, a saved model folder or a network.
 
-    ``model``: a ``.onnx`` file (ONNX Runtime), an OpenVINO IR ``.xml`` (e.g. an NNCF int8
-    variant), a saved model folder (``config.json`` + ``model.safetensors``, read by
-    ``depthnet.from_pretrained``), any other file as a depthnet checkpoint (PyTorch), or a
-    depthnet ``nn.Module``.
-    ``device``: cpu | cuda | cuda:N (PyTorch) | tensorrt (ONNX Runtime).
-    ``precision``: ``auto`` (default; on the CPU: bf16 where the CPU runs it natively, AMX-BF16
-    or AVX512-BF16, a measured int8 variant where one is beside an ONNX model, else fp32), PyTorch
-    fp32 | bf16; OpenVINO fp32 | bf16 (the inference hint); for ONNX Runtime, fp32 (the file
-    itself) or an exported variant (fp16, int8_dynamic, int8_static: ``<stem>.<precision>.onnx``
-    next to it). An explicit precision this CPU only emulates (bf16 without AMX / AVX512-BF16)
-    warns once, naming the missing feature.
-    ``backend``: ``auto`` (default: for an exported model OpenVINO where installed, the fastest
-    runtime measured on every CPU class, else ONNX Runtime; PyTorch for a checkpoint), None (by
-    the file: ``.onnx`` ONNX Runtime, ``.xml`` OpenVINO, else PyTorch), ``onnxruntime``,
-    ``torch`` or ``openvino`` (the ``[openvino]`` extra; compiled with a dynamic shape, so every
-    image runs at its own size). The choice is in ``estimator.choice`` (`depthnet.runtime.auto`;
-    ``depthnet info`` prints it for this CPU). On a GPU device ``auto`` is fp32 on the file's runtime.
-    ``flip_tta``, ``max_side``: see `DepthEstimator`. ``threads``: CPU threads of the backend.
+    Args:
+        model: a ``.onnx`` file (ONNX Runtime), an OpenVINO IR ``.xml`` (e.g. an NNCF int8
+            variant), a saved model folder (``config.json`` + ``model.safetensors``, read by
+            ``depthnet.from_pretrained``), any other file as a depthnet checkpoint (PyTorch), or
+            a depthnet ``nn.Module``.
+        device: ``cpu`` | ``cuda`` | ``cuda:N`` (PyTorch, ONNX Runtime's CUDA provider) |
+            ``tensorrt`` (ONNX Runtime).
+        precision: ``auto`` (on the CPU: bf16 where the CPU runs it natively, AMX-BF16 or
+            AVX512-BF16; a measured int8 variant where one is beside an ONNX model; else fp32);
+            PyTorch and OpenVINO: fp32 | bf16; ONNX Runtime: fp32 (the file itself) or an
+            exported variant (fp16, int8_dynamic, int8_static: ``<stem>.<precision>.onnx`` next
+            to it). An explicit precision this CPU only emulates warns once, naming the feature
+            it lacks.
+        flip_tta: average with the prediction on the mirrored image (`DepthEstimator`).
+        max_side: shrink images whose longer side exceeds it first (`DepthEstimator`).
+        threads: CPU threads of the backend (None: its default).
+        backend: ``auto`` (for an exported model OpenVINO where installed, else ONNX Runtime;
+            PyTorch for a checkpoint), None (by the file: ``.onnx`` ONNX Runtime, ``.xml``
+            OpenVINO, else PyTorch), ``onnxruntime``, ``openvino`` (the ``[openvino]`` extra,
+            compiled with a dynamic shape: every image runs at its own size) or ``torch``.
+
+    Returns:
+        The estimator; ``estimator.choice`` says how ``auto`` chose (`depthnet.runtime.auto`;
+        ``depthnet info`` prints the choice for this CPU; None when nothing was ``auto``). On a
+        GPU device ``auto`` is fp32 on the file's runtime.
+
+    Raises:
+        ValueError naming the model for a backend, device or precision that cannot run it;
+        FileNotFoundError for a missing model or variant.
+
+    The one loader behind it is `depthnet.runtime.loader.open_model`, which the ground station,
+    the simulator and the benchmarks call.
     """
-    options = {"flip_tta": flip_tta, "max_side": max_side}
-    if backend not in (None, "auto", "onnxruntime", "openvino", "torch"):
-        raise ValueError(
-            f"backend {backend!r}: expected auto, onnxruntime, openvino or torch (or None: by the file)"
-        )
-    model, backend, precision, choice = _resolve(model, device, backend, precision)
-    est = _load(model, device, precision, backend, threads, options)
-    est.choice = choice
+    from depthnet.runtime.loader import open_model
+
+    backend_model = open_model(
+        model,
+        device=device,
+        backend=backend,
+        precision=precision,
+        threads=threads,
+        shape="dynamic",  # every image at its own size
+        size=None,
+        where="depthnet.load",
+    )
+    est = DepthEstimator(backend_model, flip_tta=flip_tta, max_side=max_side)
+    est.choice = backend_model.choice
     return est
-
-
-def _resolve(model, device, backend, precision):
-    """``auto`` resolved on the CPU (`depthnet.runtime.auto.resolve`); on a GPU, the file's
-    backend and fp32. Returns (model, backend, precision, the `Resolved` or None) for `_load`:
-    the model is an int8 variant's file where int8 was chosen."""
-    from depthnet.runtime.auto import resolve
-    from depthnet.runtime.cpu import detect, warn_emulated
-
-    on_cpu = str(device).lower() == "cpu"
-    if not on_cpu or "auto" not in (backend, precision):
-        if on_cpu and precision not in (None, "auto"):
-            warn_emulated(detect(), str(precision), "depthnet.load")
-        return (
-            model,
-            (None if backend == "auto" else backend),
-            (None if precision == "auto" else precision),
-            None,
-        )
-    torch = sys.modules.get("torch")
-    if (torch is not None and isinstance(model, torch.nn.Module)) or Path(model).is_dir():
-        c = resolve("model.pt", backend if backend != "auto" else "torch", precision, where="depthnet.load")
-        return model, (None if backend == "auto" else backend), c.hint, c
-    c = resolve(model, backend, precision, where="depthnet.load")
-    if c.precision == "int8":  # the variant's file runs: ORT's precision is the file's, OpenVINO's the hint
-        return c.path, c.backend, (c.hint if c.backend == "openvino" else None), c
-    return model, c.backend, (None if c.backend == "onnxruntime" and c.auto_precision else c.precision), c
-
-
-def _load(model, device, precision, backend, threads, options) -> DepthEstimator:
-    suffix = Path(model).suffix.lower() if isinstance(model, (str, Path)) else ""
-    if (backend == "torch" and suffix in (".onnx", ".xml")) or (
-        backend == "onnxruntime" and suffix != ".onnx"
-    ):
-        raise ModelInputError(
-            f"{model}: backend {backend!r} does not run this model (use the default for it)"
-        )
-    if backend == "openvino" or (backend is None and suffix == ".xml"):
-        path = Path(model)
-        if path.suffix.lower() not in (".onnx", ".xml"):
-            raise ModelInputError(f"{path}: OpenVINO runs an exported .onnx model or an OpenVINO IR .xml")
-        if not path.is_file():
-            raise FileNotFoundError(f"model not found: {path}")
-        if str(device).lower() != "cpu":
-            raise ValueError(f"device {device!r}: the OpenVINO backend runs on the CPU here (device='cpu')")
-        from depthnet.runtime.openvino_runtime import OpenVinoDepthModel  # the [openvino] extra
-
-        ov_model = OpenVinoDepthModel(path, precision or "fp32", shape="dynamic", threads=threads)
-        return DepthEstimator(ov_model, **options)
-    torch = sys.modules.get("torch")
-    if torch is not None and isinstance(model, torch.nn.Module):
-        return DepthEstimator(_torch_model(model, device, precision, threads), **options)
-    path = Path(model)
-    if path.is_dir():
-        from_pretrained = getattr(depthnet, "from_pretrained", None)  # lazy: imports torch
-        if from_pretrained is None:
-            raise ModelInputError(f"{path}: saved model folders need depthnet.from_pretrained")
-        net = from_pretrained(path)
-        backend = _torch_model(net, device, precision, threads)
-        backend.path = path
-        return DepthEstimator(backend, **options)
-    if path.suffix.lower() == ".onnx":
-        onnx_path = _onnx_variant(path, precision)
-        if not onnx_path.is_file():
-            raise FileNotFoundError(f"ONNX model not found: {onnx_path}")
-        return DepthEstimator(OnnxDepthModel(onnx_path, _onnx_provider(device), threads=threads), **options)
-    return DepthEstimator(_torch_model(path, device, precision, threads), **options)
-
-
-def _torch_model(model, device: str, precision: str | None, threads: int | None):
-    from depthnet.runtime.torch_runtime import TorchDepthModel  # imports torch: checkpoints only
-
-    return TorchDepthModel(model, precision or "fp32", device=str(device), threads=threads)

@@ -258,13 +258,13 @@ def test_load_dispatch_devices_and_precisions(models, tmp_path):
 
 
 def test_a_saved_model_folder_goes_through_from_pretrained(models, tmp_path, monkeypatch):
-    import depthnet
+    from depthnet.models import pretrained
 
     net, ckpt, _ = models
     folder = tmp_path / "saved"
     folder.mkdir()
     seen = []
-    monkeypatch.setattr(depthnet, "from_pretrained", lambda path: seen.append(path) or net, raising=False)
+    monkeypatch.setattr(pretrained, "from_pretrained", lambda path: seen.append(path) or net)
     est = load(folder, flip_tta=True, precision="fp32", backend=None)
     assert seen == [folder] and isinstance(est.backend, TorchDepthModel) and est.path == folder
     frame = smooth_frame(64, 96)
@@ -348,7 +348,7 @@ def test_openvino_backend_agrees_with_onnx_runtime_at_odd_sizes(models, export, 
     for frame, a, b in zip(frames, ort_est.predict_batch(frames), ov_est.predict_batch(frames)):
         assert b.shape == frame.shape[:2] and b.dtype == np.float32
         assert float(np.abs(a - b).max()) <= 1e-3
-    with pytest.raises(ModelInputError, match="does not run this model"):
+    with pytest.raises(ModelInputError, match="torch backend runs depthnet checkpoints"):
         load(paths[export], backend="torch")
     image = tmp_path / "in.png"
     cv2.imwrite(str(image), frames[0])

@@ -363,7 +363,7 @@ def test_unavailable_provider_is_a_clear_error(fp32_export):
 
 
 def test_torch_depth_model_is_the_shared_inference_path(tmp_path):
-    from depthnet.runtime.loader import load_deploy_model
+    from depthnet.runtime.loader import open_model
     from depthnet.runtime.torch_runtime import TorchDepthModel
 
     torch.manual_seed(0)
@@ -371,7 +371,7 @@ def test_torch_depth_model_is_the_shared_inference_path(tmp_path):
     ckpt = save_checkpoint(tmp_path / "m.pt", model_checkpoint(net))
     frame = (np.random.default_rng(0).random((70, 100, 3)) * 255).astype(np.uint8)  # not multiples of 32
 
-    fp32 = load_deploy_model(ckpt)
+    fp32 = open_model(ckpt, backend=None, precision=None)
     assert (
         isinstance(fp32, TorchDepthModel)
         and fp32.meta.model_name == "depthnet_b0"
@@ -392,13 +392,13 @@ def test_torch_depth_model_is_the_shared_inference_path(tmp_path):
     assert size == fit_size(70, 100) and x.dtype == torch.bfloat16 and bf16.run(x).shape == (1, 1, *size)
 
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
-        load_deploy_model(tmp_path / "missing.pt")
+        open_model(tmp_path / "missing.pt", backend=None, precision=None)
     with pytest.raises(ValueError, match="unknown precision"):
         TorchDepthModel(net, "int8")
     with pytest.raises(ValueError, match="is for ONNX models"):
-        load_deploy_model(ckpt, provider="tensorrt")
+        open_model(ckpt, device="tensorrt", backend=None, precision=None)
     onnx_path = tmp_path / "m.onnx"
     export_onnx(net, onnx_path)
-    assert isinstance(load_deploy_model(onnx_path), OnnxDepthModel)
+    assert isinstance(open_model(onnx_path, backend=None, precision=None), OnnxDepthModel)
     with pytest.raises(ValueError, match="precision is chosen at export"):
-        load_deploy_model(onnx_path, precision="bf16")
+        open_model(onnx_path, precision="bf16", backend=None)

@@ -22,7 +22,7 @@ from depthnet.errors import ModelInputError, ParityError  # noqa: E402
 from depthnet.export.exporter import export_onnx, run_export  # noqa: E402
 from depthnet.export.variants import depth_error, sample_frames  # noqa: E402
 from depthnet.models import build_model  # noqa: E402
-from depthnet.runtime.loader import default_backend, load_deploy_model  # noqa: E402
+from depthnet.runtime.loader import default_backend, open_model  # noqa: E402
 from depthnet.runtime.onnx_runtime import OnnxDepthModel  # noqa: E402
 from depthnet.runtime.openvino_runtime import (  # noqa: E402
     OpenVinoDepthModel,
@@ -123,18 +123,18 @@ def test_backend_dispatch_and_errors(onnx_models, net, tmp_path):
         "openvino",
         "torch",
     ]
-    model = load_deploy_model(plain, backend="openvino", precision="fp32", size=(H, W), cache_dir=tmp_path)
+    model = open_model(plain, backend="openvino", precision="fp32", size=(H, W), cache_dir=tmp_path)
     assert isinstance(model, OpenVinoDepthModel) and model.providers[0].startswith("OpenVINO")
-    assert isinstance(load_deploy_model(plain), OnnxDepthModel)
+    assert isinstance(open_model(plain, backend=None, precision=None), OnnxDepthModel)
     with pytest.raises(ValueError, match="runs on the CPU"):
-        load_deploy_model(plain, backend="openvino", provider="cuda")
+        open_model(plain, backend="openvino", device="cuda", precision=None)
     with pytest.raises(ValueError, match="not exported models"):
-        load_deploy_model(plain, backend="torch")
+        open_model(plain, backend="torch", precision=None)
     ckpt = save_checkpoint(tmp_path / "m.pt", model_checkpoint(net))
     with pytest.raises(ValueError, match="runs exported models"):
-        load_deploy_model(ckpt, backend="openvino")
+        open_model(ckpt, backend="openvino", precision=None)
     with pytest.raises(ValueError, match="backend must be one of"):
-        load_deploy_model(plain, backend="tflite")
+        open_model(plain, backend="tflite", precision=None)
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"not a model")
     with pytest.raises(ModelInputError, match="cannot load with OpenVINO"):
@@ -239,7 +239,7 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
     assert "| int8_nncf | fp32 |" in table and "| int8_nncf_acc | fp32 |" in table
     # the IR keeps the metadata and runs through the loader on the OpenVINO backend
     ir = nncf_variant_path(src, "int8_nncf")
-    model = load_deploy_model(ir, size=(H, W))
+    model = open_model(ir, size=(H, W), backend=None, precision=None)
     assert isinstance(model, OpenVinoDepthModel) and model.meta.precision == "int8_nncf"
     assert "int8_nncf (float layers fp32)" in model.providers[0]
     assert model.meta.model_name == "depthnet_b0" and np.isfinite(model.predict(frames(1)[0])).all()

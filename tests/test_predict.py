@@ -101,7 +101,7 @@ def test_nothing_readable_exits_non_zero(onnx_model, tmp_path, capsys):
     rc = main(
         ["--model", str(onnx_model), "--input", str(tmp_path / "none*.png"), "--out", str(tmp_path / "o")]
     )
-    assert rc == 1 and "no file matches" in capsys.readouterr().err
+    assert rc == 2 and "no file matches" in capsys.readouterr().err
 
 
 def test_unwritable_output_is_refused_before_the_model_is_loaded(folder, tmp_path, capsys):

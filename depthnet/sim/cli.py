@@ -77,11 +77,12 @@ def depth_source(cfg: Any):
         return OracleDepth()
     if not cfg.model_path:
         raise ValueError("depth=model needs model_path=PATH (a depthnet checkpoint .pt or an exported .onnx)")
-    from depthnet.runtime.loader import load_deploy_model
+    from depthnet.runtime.loader import open_model
 
-    model = load_deploy_model(
+    model = open_model(
         cfg.model_path,
-        provider=cfg.provider,
+        device=cfg.provider,
+        where="precision",
         threads=cfg.threads,
         precision=cfg.get("precision", "auto"),
         backend=cfg.get("backend", "auto"),

@@ -13,7 +13,7 @@ One control step at simulated time t (`Simulation.step`):
    then the tracker's ids (``tracker``, `depthnet.follow.tracker`; null: none, the controller
    chooses by IoU with its last box as without a tracker);
 3. depth: the true depth (``oracle``) or a network's (`ModelDepth`: a checkpoint or ONNX model
-   from `depthnet.runtime.loader.load_deploy_model`, the correction D_c = c_o + c_s D applied as
+   from `depthnet.runtime.loader.open_model`, the correction D_c = c_o + c_s D applied as
    the ground station does);
 4. read-out per box: the distance by ``readout`` (`depthnet.distance.box_distance`, default the
    paper's 17-point pattern), D_XY = D cos(pitch + mount offset) and the bearing

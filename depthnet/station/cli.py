@@ -55,7 +55,7 @@ from depthnet.files import check_output_path
 from depthnet.follow.config import ControlConfigError
 from depthnet.logs import LogWriter, logging_to
 from depthnet.precision import names
-from depthnet.runtime.loader import CHOICES, load_deploy_model
+from depthnet.runtime.loader import CHOICES, open_model
 from depthnet.station.boxes import DEFAULT_FPS, BoxesFileError
 from depthnet.station.options import (
     add_live_arguments,
@@ -336,9 +336,10 @@ def main(argv=None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     try:
-        model = load_deploy_model(
+        model = open_model(
             args.model,
-            provider=args.provider,
+            device=args.provider,
+            where="--precision",
             threads=args.threads,
             precision=args.precision,
             backend=args.backend,
