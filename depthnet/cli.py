@@ -214,6 +214,13 @@ def _prepare_nyu(argv: Sequence[str] | None = None) -> int:
 
 # ---------------------------------------------------------------------------- the commands
 
+
+def _sim_vehicle(argv: Sequence[str] | None = None) -> int:
+    from depthnet.sim.mavlink_vehicle import main
+
+    return main(None if argv is None else list(argv), configs=config_dir())
+
+
 COMMANDS: dict[str, Command] = {
     "train": Command(
         "train a depth network (hydra: experiment=quickstart, key=value overrides)",
@@ -273,6 +280,11 @@ COMMANDS: dict[str, Command] = {
         job="simulate",
         example="depthnet simulate sim=walking depth=oracle hydra.run.dir=runs/sim",
         glue=_simulate,
+    ),
+    "sim-vehicle": Command(
+        "the simulator as a MAVLink vehicle on loopback (camera over MJPEG, boxes over UDP) for the ground station",
+        "depthnet.cli:_sim_vehicle",
+        ("drone", "train"),
     ),
     "replay": Command(
         "re-run tracker, read-out and controller on a flight record (.mcap) and compare the commands",

@@ -93,7 +93,8 @@ class MavlinkDrone(DroneAdapter):
     ``telemetry_hz``: the rate asked for LOCAL_POSITION_NED and ATTITUDE (>= 10);
     ``link_timeout_s``: no autopilot HEARTBEAT for this long = link lost; ``odometry_timeout_s``:
     odometry older than this = no odometry (the body frame); ``altitude_gain`` (1/s): the ground
-    side altitude hold.
+    side altitude hold; ``odometry_wait_s``: how long `connect` waits for odometry after the
+    heartbeat, so that a vehicle that has it is flown in the map frame from the start.
     """
 
     def __init__(
@@ -104,6 +105,7 @@ class MavlinkDrone(DroneAdapter):
         link_timeout_s: float = 3.0,
         odometry_timeout_s: float = 1.0,
         altitude_gain: float = 1.0,
+        odometry_wait_s: float = 1.5,
         **options: Any,
     ) -> None:
         super().__init__(url, **options)
@@ -111,6 +113,7 @@ class MavlinkDrone(DroneAdapter):
         self.telemetry_hz = float(telemetry_hz)
         self.link_timeout_s, self.odometry_timeout_s = float(link_timeout_s), float(odometry_timeout_s)
         self.altitude_gain = float(altitude_gain)
+        self.odometry_wait_s = float(odometry_wait_s)
         self.master = None
         self.autopilot = "unknown"
         self.target = (1, 1)
@@ -183,6 +186,14 @@ class MavlinkDrone(DroneAdapter):
             t = threading.Thread(target=target, name=f"mavlink {name} {self.url}", daemon=True)
             t.start()
             self._threads.append(t)
+        # a vehicle with a position estimate is flown in the map frame from the first frame: the
+        # caller decides the frame when connect returns (a vehicle without one, e.g. an EKF
+        # still waiting for its origin, costs this short wait and is flown in the body frame)
+        wait = min(self.odometry_wait_s, max(0.0, deadline - time.monotonic()))
+        if self._wait(lambda: self._odometry(time.monotonic()) is not None, wait):
+            self.log(f"{self.url}: odometry (LOCAL_POSITION_NED, ATTITUDE): the map frame")
+        else:
+            self.log(f"{self.url}: no odometry within {wait:.1f} s: the body frame until it comes")
 
     def close(self) -> None:
         self._stop.set()
