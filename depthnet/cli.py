@@ -216,7 +216,7 @@ def _prepare_nyu(argv: Sequence[str] | None = None) -> int:
 
 
 def _sim_vehicle(argv: Sequence[str] | None = None) -> int:
-    from depthnet.sim.mavlink_vehicle import main
+    from depthnet.sim.vehicle_cli import main
 
     return main(None if argv is None else list(argv), configs=config_dir())
 

@@ -30,7 +30,8 @@ that the unchanged ground station flies it as it would fly a real vehicle::
   HTTP (``multipart/x-mixed-replace``, ``http://HOST:PORT/stream.mjpg``: what OpenCV's
   VideoCapture, the ground station's ``--source URL``, reads). ``camera="rgb"``: the rendered
   colour image; ``camera="depth"``: the true depth coded as grey levels (``DEPTH_CODE_STEP`` m
-  a level, as an RGB-D camera's depth stream), which `write_depth_decoder`'s ONNX model turns
+  a level, as an RGB-D camera's depth stream, `depthnet.sim.camera_stream`), which
+  `depthnet.sim.camera_stream.write_depth_decoder`'s ONNX model turns
   back into metres in the ground station: the whole loop then runs on the true depth, as
   ``depthnet simulate depth=oracle`` does, and the two can be compared.
 - **Boxes**: with ``boxes=udp://HOST:PORT`` every frame's true person boxes (the renderer's, as
@@ -49,16 +50,9 @@ distance error over the last ``steady_s`` of the flight, the setpoint rate, the 
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import signal
-import socket
-import sys
 import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -66,34 +60,16 @@ import numpy as np
 from depthnet.drone.mavlink_modes import ARDUCOPTER_MODES, IGNORE_YAW, IGNORE_YAW_RATE
 from depthnet.follow.frames import ned_to_enu, yaw_map_to_ned, yaw_ned_to_map, yaw_rate_ned_to_map
 from depthnet.follow.types import wrap_angle
+from depthnet.sim.camera_stream import MjpegServer, encode_depth, host_port, loopback
 from depthnet.sim.loop import SimConfig, Simulation
 
-#: metres per grey level of ``camera="depth"`` (255 levels: 0 - 10.2 m)
-DEPTH_CODE_STEP = 0.04
 CAMERAS = ("rgb", "depth")
-LOOPBACK = ("127.0.0.1", "localhost")
 GUIDED, LAND, BRAKE, LOITER = (ARDUCOPTER_MODES[k] for k in ("GUIDED", "LAND", "BRAKE", "LOITER"))
 # MAVLink numbers (common.xml)
 FRAME_LOCAL_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED = 1, 8, 9
 MSG_SYS_STATUS, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_EXTENDED_SYS_STATE = 1, 30, 32, 245
 CMD_TAKEOFF, CMD_LAND, CMD_SET_MODE, CMD_ARM, CMD_SET_INTERVAL = 22, 21, 176, 400, 511
 ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
-
-
-def loopback(where: str, host: str) -> str:
-    if host not in LOOPBACK:
-        raise ValueError(
-            f"{where}: the simulated vehicle serves loopback only (127.0.0.1), got host {host!r}"
-        )
-    return host
-
-
-def host_port(where: str, text: str) -> tuple[str, int]:
-    """``HOST:PORT`` (a loopback host) -> (host, port); ValueError naming ``where``."""
-    host, sep, port = str(text).rpartition(":")
-    if not sep or not port.isdigit() or not 0 <= int(port) < 65536:
-        raise ValueError(f"{where}: expected HOST:PORT (e.g. 127.0.0.1:8090), got {text!r}")
-    return loopback(where, host), int(port)
 
 
 def check_mavlink(text: str) -> str:
@@ -127,122 +103,6 @@ def tail_error(trace: list[dict[str, Any]], reference_m: float, steady_s: float)
         "mean_distance_m": round(float(np.mean(d)), 4),
         "steady_records": len(d),
     }
-
-
-def write_depth_decoder(path: str | Path) -> Path:
-    """Write the ONNX model that turns a ``camera="depth"`` frame back into metres (the mean of
-    the three channels x 255 x `DEPTH_CODE_STEP`), with the metadata of a depthnet export
-    (`depthnet.runtime.contract`), so ``depthnet ground-station --model`` runs it. Needs the
-    ``onnx`` package (the [export] extra)."""
-    try:
-        import onnx
-        from onnx import TensorProto, helper
-    except ModuleNotFoundError as e:
-        raise ModuleNotFoundError(
-            "--write-decoder needs the onnx package: pip install 'depthnet[export]'", name="onnx"
-        ) from e
-    from depthnet.runtime.contract import DeployMetadata, write_metadata
-
-    scale = 255.0 * DEPTH_CODE_STEP
-    graph = helper.make_graph(
-        [
-            helper.make_node("ReduceMean", ["image"], ["grey"], axes=[1], keepdims=1),
-            helper.make_node("Mul", ["grey", "scale"], ["depth"]),
-        ],
-        "depth_code_decoder",
-        [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["batch", 3, "height", "width"])],
-        [helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["batch", 1, "height", "width"])],
-        [helper.make_tensor("scale", TensorProto.FLOAT, [], [scale])],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    config = {"arch": "depthcode", "encoder": "grey_decoder", "max_depth": 255 * DEPTH_CODE_STEP}
-    meta = DeployMetadata.create(
-        {**config, "input_mean": [0.0, 0.0, 0.0], "input_std": [1.0, 1.0, 1.0]},
-        embed_preprocessing=False,
-        resize_to_multiple=False,
-        exporter="depthnet.sim.mavlink_vehicle.write_depth_decoder",
-        opset=17,
-    )
-    write_metadata(model, meta)
-    onnx.checker.check_model(model)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    onnx.save(model, str(path))
-    return path
-
-
-# ----------------------------------------------------------------------------- the camera stream
-class MjpegServer(ThreadingHTTPServer):
-    """``/stream.mjpg`` on loopback: every client gets the newest frame each time one is
-    published (a slow client skips frames, never queues them). The newest client's handler
-    sends each frame's boxes line (``on_frame(k, boxes)``) just before writing frame ``k``."""
-
-    daemon_threads = True
-    allow_reuse_address = True
-
-    def __init__(self, address: tuple[str, int], on_frame=None) -> None:
-        super().__init__(address, _MjpegHandler)
-        self.on_frame = on_frame
-        self.cond = threading.Condition()
-        self.seq, self.jpeg, self.boxes = 0, b"", []
-        self.closed = False
-        self.clients = 0  # connections so far; the newest one sends the boxes
-        self.frames_written = 0
-
-    def publish(self, jpeg: bytes, boxes: list[dict[str, Any]]) -> None:
-        with self.cond:
-            self.seq += 1
-            self.jpeg, self.boxes = jpeg, boxes
-            self.cond.notify_all()
-
-    def next_frame(self, seq: int, timeout: float = 0.5):
-        with self.cond:
-            self.cond.wait_for(lambda: self.seq != seq or self.closed, timeout)
-            return self.seq, self.jpeg, self.boxes
-
-    def close(self) -> None:
-        with self.cond:
-            self.closed = True
-            self.cond.notify_all()
-        self.shutdown()
-        self.server_close()
-
-
-class _MjpegHandler(BaseHTTPRequestHandler):
-    server: MjpegServer
-
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the base class's name
-        pass
-
-    def do_GET(self) -> None:
-        if self.path.split("?")[0] != "/stream.mjpg":
-            self.send_error(404, "the stream is /stream.mjpg")
-            return
-        srv = self.server
-        with srv.cond:
-            srv.clients += 1
-            me = srv.clients
-        self.send_response(200)
-        self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
-        self.send_header("Cache-Control", "no-cache")
-        self.end_headers()
-        seq, k = srv.seq, 0
-        try:
-            while not srv.closed:
-                new, jpeg, boxes = srv.next_frame(seq)
-                if new == seq or not jpeg:
-                    continue
-                seq = new
-                if srv.on_frame is not None and me == srv.clients:
-                    srv.on_frame(k, boxes)
-                head = f"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n"
-                self.wfile.write(head.encode() + jpeg + b"\r\n")
-                self.wfile.flush()
-                k += 1
-                srv.frames_written += 1
-        except (BrokenPipeError, ConnectionResetError, OSError):
-            return
 
 
 # ----------------------------------------------------------------------------- the vehicle
@@ -587,8 +447,7 @@ class SimVehicle:
                 for b in dets
             ]
             if self.camera == "depth":
-                grey = np.clip(np.rint(depth / DEPTH_CODE_STEP), 0, 255).astype(np.uint8)
-                frame = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+                frame = encode_depth(depth)
             ok, jpeg = cv2.imencode(".jpg", frame, params)
             if ok:
                 self.server.publish(jpeg.tobytes(), boxes)
@@ -647,138 +506,4 @@ class SimVehicle:
         return out
 
 
-# ----------------------------------------------------------------------------- command line
-def scenario_config(
-    configs: str | Path, name: str, size: tuple[int, int] | None = None, seed: int | None = None
-) -> SimConfig:
-    """``configs``/sim/NAME.yaml as a `SimConfig` (``size``: H, W of the camera; ``seed``)."""
-    import yaml
-
-    path = Path(configs) / "sim" / f"{name}.yaml"
-    if not path.is_file():
-        known = sorted(p.stem for p in path.parent.glob("*.yaml"))
-        raise ValueError(f"--scenario {name!r}: no configs/sim/{name}.yaml; known: {', '.join(known)}")
-    d = yaml.safe_load(path.read_text())
-    extra: dict[str, Any] = {}
-    if size is not None:
-        extra["image_size"] = list(size)
-    if seed is not None:
-        extra["seed"] = int(seed)
-    return SimConfig.from_dict(d, **extra)
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HxW, e.g. 120x160, got {text!r}") from None
-    return h, w
-
-
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="depthnet sim-vehicle",
-        description="The simulator as a MAVLink vehicle on loopback: MAVLink (ArduCopter-like), the "
-        "camera as MJPEG over HTTP, the true boxes as the ground station's JSON lines over UDP "
-        "(docs/simulation.md, docs/flying.md).",
-    )
-    ap.add_argument("--scenario", default="paper", help="configs/sim/NAME.yaml (default paper)")
-    ap.add_argument("--size", type=_size, default=None, help="HxW of the camera (default: the scenario's)")
-    ap.add_argument("--seed", type=int, default=None, help="the scenario's seed (default its own)")
-    ap.add_argument(
-        "--mavlink",
-        default="tcpin:127.0.0.1:5760",
-        help="the vehicle's pymavlink connection: tcpin:127.0.0.1:PORT (default port 5760; the ground "
-        "station: --drone mavlink:tcp:127.0.0.1:PORT) or udpout:127.0.0.1:PORT (--drone mavlink:udpin:...)",
-    )
-    ap.add_argument("--http", default="127.0.0.1:8090", help="HOST:PORT of the MJPEG stream /stream.mjpg")
-    ap.add_argument("--boxes", default=None, help="udp://127.0.0.1:PORT: send the true boxes there")
-    ap.add_argument(
-        "--camera", choices=CAMERAS, default="rgb", help="rgb (default) or depth (coded grey levels)"
-    )
-    ap.add_argument("--fps", type=float, default=10.0, help="camera frames a second (10)")
-    ap.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality 1..100 (90)")
-    ap.add_argument(
-        "--on-ground", action="store_true", help="start on the floor, disarmed (default: airborne in GUIDED)"
-    )
-    ap.add_argument(
-        "--duration", type=float, default=None, help="end after S s of flight (default: at the landing)"
-    )
-    ap.add_argument("--reference", type=float, default=2.0, help="the distance the controller holds, m (2)")
-    ap.add_argument(
-        "--steady-s", type=float, default=10.0, help="the steady window at the end of the flight, s (10)"
-    )
-    ap.add_argument("--out", default=None, help="write trace.jsonl and summary.json into this folder")
-    ap.add_argument(
-        "--write-decoder",
-        default=None,
-        metavar="PATH",
-        help="write the ONNX model that decodes --camera depth into metres (for the ground station's --model) and exit",
-    )
-    return ap
-
-
-def main(argv: list[str] | None = None, *, configs: str | Path) -> int:
-    """The command line (`build_parser`); ``configs``: the configs/ folder of the scenarios
-    (`depthnet.cli.config_dir`, which registers this command)."""
-    args = build_parser().parse_args(argv)
-    if args.write_decoder:
-        print(f"[sim-vehicle] depth decoder: {write_depth_decoder(args.write_decoder)}")
-        return 0
-    try:
-        cfg = scenario_config(configs, args.scenario, args.size, args.seed)
-        vehicle = SimVehicle(
-            cfg,
-            mavlink=args.mavlink,
-            http=args.http,
-            boxes=args.boxes,
-            camera=args.camera,
-            fps=args.fps,
-            jpeg_quality=args.jpeg_quality,
-            airborne=not args.on_ground,
-            duration_s=args.duration,
-        )
-        vehicle.start()
-    except (ValueError, OSError) as e:
-        print(f"depthnet sim-vehicle: error: {e}", file=sys.stderr)
-        return 2
-
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, on_term)
-    try:
-        reason = vehicle.run()
-    except KeyboardInterrupt:
-        reason = vehicle.end_reason = "interrupted"
-    finally:
-        signal.signal(signal.SIGTERM, old)
-        summary = vehicle.close()
-    summary = {**summary, **vehicle.summary(args.reference, args.steady_s), "end": reason}
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        with open(out / "trace.jsonl", "w") as f:
-            for rec in vehicle.trace:
-                f.write(json.dumps(rec) + "\n")
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(json.dumps(summary), flush=True)
-    return 0
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A free loopback port (TCP by default)."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-__all__ = [
-    "DEPTH_CODE_STEP",
-    "MjpegServer",
-    "SimVehicle",
-    "main",
-    "scenario_config",
-    "tail_error",
-    "write_depth_decoder",
-]
+__all__ = ["CAMERAS", "SimVehicle", "check_mavlink", "tail_error"]
