@@ -1,12 +1,18 @@
-"""The MAVLink adapter flies ArduCopter SITL (ArduPilot's own flight code; ../shared/sitl/README.md):
-skipped unless DEPTHNET_ARDUPILOT_SITL names the ``arducopter`` binary (.ci/run sets it).
+"""The ground station and the MAVLink adapter fly ArduCopter SITL (ArduPilot's own flight code;
+../shared/sitl/README.md): skipped unless DEPTHNET_ARDUPILOT_SITL names the ``arducopter`` binary
+(.ci/run sets it).
 
-One SITL, two flights of tests/sitl_flight.py in child processes: a normal end and a SIGTERM in
-mid-flight. Each waits for the link and the EKF, switches to GUIDED, arms (retrying with the
-vehicle's reasons logged), takes off to 1.2 m, streams velocity setpoints at 20 Hz asking for
-1 m/s while max_speed is 0.5, and lands until the vehicle disarms. Checked: the speed the vehicle
-reports (LOCAL_POSITION_NED) after the take-off never exceeds max_speed + 0.1 m/s, the setpoint
-rate and its largest gap, and the disarm.
+One SITL for the module. `test_ground_station_flies_arducopter_sitl`: ``depthnet ground-station
+--drone mavlink:tcp:... --takeoff --setpoint-hz 20`` as a subprocess, twice (a normal end, and a
+SIGTERM in mid-flight), on a still frame played at 10 fps whose box file puts a person 5 m ahead
+and to the right: the controller commands the approach and the turn, the supervisor caps them at
+0.5 m/s and 45 deg/s. Each run waits for the link and the EKF, switches to GUIDED, arms (retrying
+with the vehicle's reasons logged), takes off to --takeoff-alt, streams setpoints at 20 Hz, and
+on exit lands until the vehicle disarms. Checked from the run's log (the adapter's stats line)
+and summary: the speed the vehicle reports (LOCAL_POSITION_NED) after the take-off never exceeds
+max_speed + 0.1 m/s, the setpoint rate and its largest gap, the disarm.
+`test_flies_arducopter_sitl`: the adapter alone (tests/sitl_flight.py) asking for 1 m/s: its own
+clamp holds it to max_speed.
 """
 
 from __future__ import annotations
@@ -69,21 +75,124 @@ def fly(
     return rc, json.loads(last) if last.startswith("{") else {}, text
 
 
-def test_flies_arducopter_sitl(tmp_path):
+@pytest.fixture(scope="module")
+def sitl_url(tmp_path_factory):
+    """One ArduCopter SITL for the module's flights: its MAVLink URL."""
     binary = Path(SITL)
     n = free_instance()
+    cwd = tmp_path_factory.mktemp("sitl")
     sitl = subprocess.Popen(
         [str(binary), "--model", "+", "--speedup", "1", "-I", str(n), "--home", HOME,
          "--defaults", str(binary.parent / "copter.parm"), "--wipe"],
-        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
-    url = f"mavlink:tcp:127.0.0.1:{5760 + 10 * n}"
+    time.sleep(1.0)
     try:
-        time.sleep(1.0)
-        runs = [fly(url, tmp_path, "normal"), fly(url, tmp_path, "sigterm", term_after_flying_s=2.0)]
+        yield f"mavlink:tcp:127.0.0.1:{5760 + 10 * n}"
     finally:
         sitl.terminate()
         sitl.wait(10)
+
+
+STILL = (64, 96)  # the still frame: grey level 125, i.e. 4.9 m in the depth code's decoder
+BOX = {"x1": 60.0, "y1": 10.0, "x2": 80.0, "y2": 60.0, "label": "person", "score": 0.9}
+
+
+def station_inputs(tmp_path: Path, frames: int) -> tuple[Path, Path, Path]:
+    """(model, frame folder, box file): the depth-code decoder (depthnet.sim.camera_stream), a
+    still frame ``frames`` times, the same person box on each."""
+    import cv2
+    import numpy as np
+
+    from depthnet.sim.camera_stream import write_depth_decoder
+
+    model = write_depth_decoder(tmp_path / "decoder.onnx")
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    image = np.full((*STILL, 3), 125, np.uint8)
+    for i in range(frames):
+        cv2.imwrite(str(folder / f"{i:04d}.png"), image)
+    boxes = tmp_path / "boxes.jsonl"
+    boxes.write_text("".join(json.dumps({"frame": i, "boxes": [BOX]}) + "\n" for i in range(frames)))
+    return model, folder, boxes
+
+
+def ground_station(
+    url: str, tmp_path: Path, name: str, frames: int, term_after_flying_s: float | None = None
+) -> tuple[int, dict, dict, str, float | None]:
+    """One ``depthnet ground-station --takeoff`` run: (exit status, summary, the adapter's stats
+    from its closing log line, the log, seconds from the SIGTERM to the exit)."""
+    (tmp_path / name).mkdir()
+    model, folder, boxes = station_inputs(tmp_path / name, frames)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [
+        sys.executable, "-m", "depthnet", "ground-station",
+        "--model", str(model), "--backend", "onnxruntime", "--threads", "1",
+        "--source", str(folder), "--realtime", "--fps", "10", "--boxes", str(boxes),
+        "--drone", url, "--takeoff", "--takeoff-alt", "1.2", "--setpoint-hz", "20", "--max-speed", "0.5",
+        "--out", str(tmp_path / name / "gs.jsonl"), "--summary", str(tmp_path / name / "gs.json"),
+    ]  # fmt: skip
+    log = tmp_path / name / "gs.log"
+    term_to_exit = None
+    with open(log, "w") as out:
+        child = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+        try:
+            if term_after_flying_s is not None:
+                end = time.monotonic() + 180
+                while " m, took " not in log.read_text() and time.monotonic() < end and child.poll() is None:
+                    time.sleep(0.2)
+                time.sleep(term_after_flying_s)
+                child.send_signal(signal.SIGTERM)
+                sent = time.monotonic()
+            rc = child.wait(240)
+            if term_after_flying_s is not None:
+                term_to_exit = time.monotonic() - sent
+        finally:
+            if child.poll() is None:
+                child.kill()
+    text = log.read_text()
+    print(f"---- {name}\n{text[-6000:]}")
+    stats_lines = [ln for ln in text.splitlines() if ": closed; stats {" in ln]
+    stats = json.loads(stats_lines[-1].split(": closed; stats ", 1)[1]) if stats_lines else {}
+    summary_path = tmp_path / name / "gs.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    return rc, summary, stats, text, term_to_exit
+
+
+def test_ground_station_flies_arducopter_sitl(sitl_url, tmp_path):
+    runs = [
+        ground_station(sitl_url, tmp_path, "normal", frames=100),
+        ground_station(sitl_url, tmp_path, "sigterm", frames=600, term_after_flying_s=4.0),
+    ]
+    for rc, summary, stats, text, _ in runs:  # SIGTERM ends the run as its source's end does
+        assert rc == 0, text[-4000:]
+        for step in (
+            "waiting for LOCAL_POSITION_NED",
+            "mode GUIDED",
+            "armed after",
+            " m, took ",
+            "landed and disarmed",
+        ):
+            assert step in text, step
+        for line in text.splitlines():  # a refusal is logged with the vehicle's reasons
+            if "arming refused" in line:
+                assert "no reason given" not in line, line
+        assert stats["max_speed_reported_m_s"] <= 0.5 + 0.1, stats
+        assert stats["max_speed_reported_m_s"] >= 0.3, stats  # it flew
+        assert 18.0 <= stats["setpoint_rate_hz"] <= 21.0 and stats["largest_gap_s"] < 0.25, stats
+        assert stats["land_to_disarm_s"] < 30.0 and stats["heartbeats_sent"] > 5
+        if summary:
+            assert summary["landed"] and summary["live"]["exit_action"] == "land"
+            assert summary["live"]["interventions"].get("speed_limit", 0) > 0
+        print(f"measured: {json.dumps(stats)}")
+    assert "(interrupted)" in runs[1][3] and "(interrupted)" not in runs[0][3]
+    print(f"SIGTERM -> exit {runs[1][4]:.1f} s")
+    assert runs[1][4] is not None and runs[1][4] < 30.0
+
+
+def test_flies_arducopter_sitl(sitl_url, tmp_path):
+    url = sitl_url
+    runs = [fly(url, tmp_path, "normal"), fly(url, tmp_path, "sigterm", term_after_flying_s=2.0)]
     for (rc, stats, text), want_rc in zip(runs, (0, 143), strict=True):
         assert rc == want_rc, text
         assert "landed and disarmed" in text, text

@@ -41,6 +41,7 @@ AUTO.LOITER (PX4) and stops streaming.
 from __future__ import annotations
 
 import collections
+import json
 import math
 import threading
 import time
@@ -198,10 +199,13 @@ class MavlinkDrone(DroneAdapter):
     def close(self) -> None:
         self._stop.set()
         self._streaming = False
+        connected = bool(self._threads)
         for t in self._threads:
             if t is not threading.current_thread():
                 t.join(2.0)
         self._threads = []
+        if connected:  # the run's record of the link: rates, gaps, speeds, timings
+            self.log(f"{self.url}: closed; stats {json.dumps(self.stats())}")
         if self.master is not None:
             try:
                 self.master.close()
@@ -443,9 +447,10 @@ class MavlinkDrone(DroneAdapter):
             + ("; ".join(reasons[-6:]) or "nothing")
         )
 
-    def takeoff(self, altitude_m: float, timeout_s: float = 60.0) -> None:
+    def takeoff(self, altitude_m: float, timeout_s: float = 120.0) -> None:
         """Wait for odometry, switch to the follow mode, arm and climb to ``altitude_m`` (module
-        docstring); DroneError naming the step that timed out."""
+        docstring), all within ``timeout_s`` (ArduCopter with GPS: its EKF takes about 40 s after
+        boot, its arming checks up to 20 s more); DroneError naming the step that timed out."""
         self._require_modes("--takeoff")
         self._in_takeoff = True
         try:
