@@ -161,3 +161,49 @@ def test_command_line_bad_input_and_the_decoder(tmp_path, capsys):
     ):
         assert main(["sim-vehicle", *argv]) == 2, argv
         assert needle in capsys.readouterr().err, argv
+
+
+def test_the_adapter_takes_off_flies_and_lands_the_vehicle_over_udp():
+    """The vehicle on the floor, over ``udpout`` (the ground station's ``mavlink:udpin:``, as for
+    PX4 SITL): the adapter's --takeoff sequence (odometry, GUIDED, arm, MAV_CMD_NAV_TAKEOFF), a
+    map-frame velocity East then North with a CCW yaw rate (ENU in, NED on the wire, ENU back in
+    the vehicle's pose), then the landing until disarmed."""
+    import math
+    import time
+
+    from depthnet.drone import open_drone
+    from depthnet.follow.types import VelocityCommand
+
+    port = free_port(socket.SOCK_DGRAM)
+    cfg = scenario_config(config_dir(), "paper", (64, 96))
+    vehicle = SimVehicle(
+        cfg,
+        mavlink=f"udpout:127.0.0.1:{port}",
+        http=f"127.0.0.1:{free_port()}",
+        airborne=False,
+        log=lambda s: None,
+    )
+    vehicle.start()
+    drone = open_drone(f"mavlink:udpin:127.0.0.1:{port}", max_speed=0.5)
+    try:
+        drone.connect(5.0)
+        assert drone.frame == "map" and drone.telemetry().armed is False
+        x0, y0, _, yaw0 = drone.telemetry().pose
+        assert (x0, y0) == pytest.approx(cfg.drone.start, abs=1e-3)
+        drone.takeoff(1.0, timeout_s=20.0)
+        assert vehicle.armed and vehicle.drone.z >= 0.9 and vehicle.commands["takeoff"] == 1
+        drone.send(VelocityCommand(0.4, 0.0, 0.0, 0.0, "map"))  # East: the simulation's +x
+        time.sleep(1.5)
+        x1, y1, z1, _ = drone.telemetry().pose
+        assert x1 - x0 > 0.3 and abs(y1 - y0) < 0.05 and z1 == pytest.approx(1.0, abs=0.1)
+        drone.send(VelocityCommand(0.0, 0.4, 0.0, 0.5, "map"))  # North (+y), turning CCW
+        time.sleep(1.5)
+        x2, y2, _, yaw2 = drone.telemetry().pose
+        assert y2 - y1 > 0.3 and abs(x2 - x1) < 0.1
+        assert math.remainder(yaw2 - yaw0, 2 * math.pi) > 0.3  # CCW: the map's yaw grew
+        assert vehicle.drone.yaw == pytest.approx(yaw2, abs=0.1)
+        drone.land(timeout_s=15.0)
+        assert not vehicle.armed and vehicle.drone.z == 0.0 and drone.stats()["land_to_disarm_s"] < 10
+    finally:
+        drone.close()
+        vehicle.close()
