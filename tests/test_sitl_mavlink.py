@@ -207,3 +207,26 @@ def test_the_adapter_takes_off_flies_and_lands_the_vehicle_over_udp():
     finally:
         drone.close()
         vehicle.close()
+
+
+def test_the_rgb_camera_is_the_renderer_from_the_vehicle_pose():
+    """``camera="rgb"``: the stream's frame is the scenario's render from the drone's pose (the
+    world stands still before the first setpoint), up to the JPEG's error."""
+    import numpy as np
+
+    cfg = scenario_config(config_dir(), "paper", (96, 128))
+    http = free_port()
+    vehicle = SimVehicle(
+        cfg, mavlink=f"tcpin:127.0.0.1:{free_port()}", http=f"127.0.0.1:{http}", fps=20, log=lambda s: None
+    )
+    vehicle.start()
+    try:
+        cap = cv2.VideoCapture(f"http://127.0.0.1:{http}/stream.mjpg")
+        ok, image = cap.read()
+        cap.release()
+    finally:
+        vehicle.close()
+    assert ok
+    rendered, _, _ = Simulation(cfg).view()
+    diff = np.abs(image.astype(float) - rendered.astype(float)).mean()
+    assert diff < 4.0, diff
