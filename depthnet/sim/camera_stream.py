@@ -102,6 +102,7 @@ class MjpegServer(ThreadingHTTPServer):
         self.closed = False
         self.clients = 0  # connections so far; the newest one sends the boxes
         self.frames_written = 0
+        self.serving = False
 
     def publish(self, jpeg: bytes, boxes: list[dict[str, Any]]) -> None:
         with self.cond:
@@ -114,11 +115,19 @@ class MjpegServer(ThreadingHTTPServer):
             self.cond.wait_for(lambda: self.seq != seq or self.closed, timeout)
             return self.seq, self.jpeg, self.boxes
 
+    def serve(self) -> threading.Thread:
+        """Serve in a daemon thread (until `close`)."""
+        self.serving = True
+        t = threading.Thread(target=self.serve_forever, name="mjpeg server", daemon=True)
+        t.start()
+        return t
+
     def close(self) -> None:
         with self.cond:
             self.closed = True
             self.cond.notify_all()
-        self.shutdown()
+        if self.serving:  # shutdown() waits for a serve_forever that runs
+            self.shutdown()
         self.server_close()
 
 

@@ -207,9 +207,7 @@ class SimVehicle:
             t = threading.Thread(target=target, name=f"sim-vehicle {name}", daemon=True)
             t.start()
             self.threads.append(t)
-        t = threading.Thread(target=self.server.serve_forever, name="sim-vehicle http", daemon=True)
-        t.start()
-        self.threads.append(t)
+        self.threads.append(self.server.serve())
 
     def run(self) -> str:
         """Block until the end (module docstring); returns why it ended."""
