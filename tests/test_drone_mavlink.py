@@ -56,7 +56,8 @@ def test_streams_clamped_map_setpoints_without_arming(fake):
     drone = adapter(fake, max_speed=0.5, max_yaw_rate=math.radians(45))
     drone.connect(5.0)
     try:
-        assert wait_until(lambda: drone.frame == "map")
+        assert drone.frame == "map"  # connect waits for the odometry a vehicle streams
+        assert wait_until(lambda: drone.telemetry().battery is not None)  # SYS_STATUS at 2 Hz
         tel = drone.telemetry()
         assert tel.link_alive and tel.armed and tel.mode == "GUIDED" and tel.battery == 87
         # NED (0, 0, -1.5), yaw 0.3 from North = ENU (0, 0, 1.5), yaw pi/2 - 0.3 from East
