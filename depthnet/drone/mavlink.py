@@ -41,6 +41,7 @@ AUTO.LOITER (PX4) and stops streaming.
 from __future__ import annotations
 
 import collections
+import json
 import math
 import threading
 import time
@@ -93,7 +94,8 @@ class MavlinkDrone(DroneAdapter):
     ``telemetry_hz``: the rate asked for LOCAL_POSITION_NED and ATTITUDE (>= 10);
     ``link_timeout_s``: no autopilot HEARTBEAT for this long = link lost; ``odometry_timeout_s``:
     odometry older than this = no odometry (the body frame); ``altitude_gain`` (1/s): the ground
-    side altitude hold.
+    side altitude hold; ``odometry_wait_s``: how long `connect` waits for odometry after the
+    heartbeat, so that a vehicle that has it is flown in the map frame from the start.
     """
 
     def __init__(
@@ -104,6 +106,7 @@ class MavlinkDrone(DroneAdapter):
         link_timeout_s: float = 3.0,
         odometry_timeout_s: float = 1.0,
         altitude_gain: float = 1.0,
+        odometry_wait_s: float = 1.5,
         **options: Any,
     ) -> None:
         super().__init__(url, **options)
@@ -111,6 +114,7 @@ class MavlinkDrone(DroneAdapter):
         self.telemetry_hz = float(telemetry_hz)
         self.link_timeout_s, self.odometry_timeout_s = float(link_timeout_s), float(odometry_timeout_s)
         self.altitude_gain = float(altitude_gain)
+        self.odometry_wait_s = float(odometry_wait_s)
         self.master = None
         self.autopilot = "unknown"
         self.target = (1, 1)
@@ -183,14 +187,25 @@ class MavlinkDrone(DroneAdapter):
             t = threading.Thread(target=target, name=f"mavlink {name} {self.url}", daemon=True)
             t.start()
             self._threads.append(t)
+        # a vehicle with a position estimate is flown in the map frame from the first frame: the
+        # caller decides the frame when connect returns (a vehicle without one, e.g. an EKF
+        # still waiting for its origin, costs this short wait and is flown in the body frame)
+        wait = min(self.odometry_wait_s, max(0.0, deadline - time.monotonic()))
+        if self._wait(lambda: self._odometry(time.monotonic()) is not None, wait):
+            self.log(f"{self.url}: odometry (LOCAL_POSITION_NED, ATTITUDE): the map frame")
+        else:
+            self.log(f"{self.url}: no odometry within {wait:.1f} s: the body frame until it comes")
 
     def close(self) -> None:
         self._stop.set()
         self._streaming = False
+        connected = bool(self._threads)
         for t in self._threads:
             if t is not threading.current_thread():
                 t.join(2.0)
         self._threads = []
+        if connected:  # the run's record of the link: rates, gaps, speeds, timings
+            self.log(f"{self.url}: closed; stats {json.dumps(self.stats())}")
         if self.master is not None:
             try:
                 self.master.close()
@@ -432,9 +447,10 @@ class MavlinkDrone(DroneAdapter):
             + ("; ".join(reasons[-6:]) or "nothing")
         )
 
-    def takeoff(self, altitude_m: float, timeout_s: float = 60.0) -> None:
+    def takeoff(self, altitude_m: float, timeout_s: float = 120.0) -> None:
         """Wait for odometry, switch to the follow mode, arm and climb to ``altitude_m`` (module
-        docstring); DroneError naming the step that timed out."""
+        docstring), all within ``timeout_s`` (ArduCopter with GPS: its EKF takes about 40 s after
+        boot, its arming checks up to 20 s more); DroneError naming the step that timed out."""
         self._require_modes("--takeoff")
         self._in_takeoff = True
         try:
