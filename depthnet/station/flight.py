@@ -12,7 +12,8 @@ holds or lands (a stalled video: hold after ``--frame-timeout-s``, land after ``
 end, Ctrl-C, SIGTERM (the command line turns it into KeyboardInterrupt) or an exception in the
 loop; it is idempotent. Its counters (`stats`) go into the summary: ``interventions``, ``landed``,
 ``setpoints_sent``, ``max_speed_m_s`` (the fastest the drone moved: the telemetry's velocity, else
-the fastest setpoint sent).
+the fastest setpoint sent) and ``adapter`` (the adapter's own `stats`: for MAVLink the setpoint rate
+and largest gap on the wire, the vehicle's reported speeds and the link / arm / take-off timings).
 """
 
 from __future__ import annotations
@@ -63,16 +64,23 @@ class Flight:
     def connect(self, timeout_s: float = 5.0) -> str:
         """Connect the adapter; returns the controller's frame: "map" when its telemetry has a pose."""
         self.adapter.connect(timeout_s)
-        self.frame = "map" if self.adapter.telemetry().pose is not None else "body"
-        self.supervisor = Supervisor(self.safety, frame=self.frame, on_event=self._event)
+        self._choose_frame()
         return self.frame
 
+    def _choose_frame(self) -> None:
+        self.frame = "map" if self.adapter.telemetry().pose is not None else "body"
+        self.supervisor = Supervisor(self.safety, frame=self.frame, on_event=self._event)
+
     def start(self) -> None:
-        """Take off (when asked) and start streaming setpoints."""
+        """Take off (when asked) and start streaming setpoints. A vehicle whose odometry came up
+        during the take-off (an EKF that had no origin at connect) is flown in the map frame."""
         if self.supervisor is None:
             self.connect()
         if self.takeoff_alt is not None:
             self.adapter.takeoff(self.takeoff_alt)
+            if self.frame == "body" and self.adapter.telemetry().pose is not None:
+                self._choose_frame()  # nothing supervised yet: the supervisor starts in the map frame
+                log.info("[ground-station] odometry after take-off: the controller runs in the map frame")
         self.thread = threading.Thread(target=self._loop, name="gs-setpoints", daemon=True)
         self.thread.start()
 
@@ -179,4 +187,19 @@ class Flight:
             "exit_action": self.exit_action,
             "setpoints_sent": int(sent),
             "max_speed_m_s": round(self.max_speed, 4),
+            "adapter": _jsonable(self.adapter.stats()),
         }
+
+
+def _jsonable(stats: dict[str, Any]) -> dict[str, Any]:
+    """The adapter's own counters (setpoint rate, largest gap, timings) for the summary: numbers
+    rounded, anything else that JSON cannot hold as text."""
+    out: dict[str, Any] = {}
+    for k, v in stats.items():
+        if isinstance(v, bool) or v is None or isinstance(v, str | int):
+            out[k] = v
+        elif isinstance(v, float):
+            out[k] = round(v, 4) if math.isfinite(v) else None
+        else:
+            out[k] = str(v)
+    return out

@@ -9,6 +9,7 @@ takes. Behaviour and schemas: docs/tracking.md.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import fields
 from typing import Any
@@ -241,8 +242,14 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
     if control:
         frame = "body"
         if drone_url is not None:
-            flight = open_flight(args, drone_url)
-            frame = flight.connect()
+            flight = open_flight(args, drone_url)  # the flags checked before the link comes up
+            flight.connect()
+            try:
+                flight.start()  # takes off when asked: the frame is the one the odometry allows after it
+            except BaseException:
+                flight.finish("start failed")  # a failed take-off or Ctrl-C in it still lands
+                raise
+            frame = flight.frame
         config, _ = check_control_flags(args, frame)
         controller = TrackingController(config)
         if args.commands is not None and flight is None:
@@ -254,8 +261,6 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
     tracking = Tracking(
         detector=detector, controller=controller, commands=commands, track_labels=labels, flight=flight
     )
-    if flight is not None:
-        flight.start()
     return tracking
 
 
@@ -281,7 +286,13 @@ def open_flight(args: argparse.Namespace, url: str) -> Flight:
     if on_exit == "hover" and scheme == "tello":
         raise ValueError("--on-exit hover: a Tello has no hold mode to hover in; use --on-exit land")
     _, safety = check_control_flags(args)
-    adapter = open_drone(url, setpoint_hz=args.setpoint_hz)
+    # the adapter's own last guard (`DroneAdapter.clamp`) holds the same bounds as the supervisor
+    adapter = open_drone(
+        url,
+        setpoint_hz=args.setpoint_hz,
+        max_speed=safety.max_speed,
+        max_yaw_rate=math.radians(safety.max_yaw_rate),
+    )
     return Flight(adapter, safety, on_exit=on_exit, takeoff_alt=args.takeoff_alt if args.takeoff else None)
 
 
