@@ -116,6 +116,7 @@ def test_sim_drone_in_the_loop_map_frame_summary(model, tmp_path):
     assert s["landed"] is True and s["setpoints_sent"] > 0 and isinstance(s["interventions"], dict)
     assert s["max_speed_m_s"] <= 0.5 + 1e-6
     assert s["live"]["control_frame"] == "map" and s["live"]["exit_action"] == "land"
+    assert s["live"]["adapter"]["setpoints_sent"] == s["setpoints_sent"]  # the adapter's own counters
     lines = [json.loads(t) for t in out.read_text().splitlines()]
     assert all(line["control"]["reference"] == "map" and "safety" in line["control"] for line in lines)
     assert {line["control"]["safety"]["action"] for line in lines} == {"fly"}
@@ -123,9 +124,9 @@ def test_sim_drone_in_the_loop_map_frame_summary(model, tmp_path):
 
 def test_on_exit_at_the_end_hover_and_takeoff(model, tmp_path):
     log = tmp_path / "calls.jsonl"
-    p = station(
-        model, tmp_path, "--drone", f"rec:{log}", "--max-frames", 3, "--takeoff", "--takeoff-alt", 1.5
-    )
+    # 12 frames: setpoints (20 Hz) are sent between the first frame's command and the end
+    args = ("--drone", f"rec:{log}", "--max-frames", 12, "--takeoff", "--takeoff-alt", 1.5)
+    p = station(model, tmp_path, *args)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
     c = [r["call"] for r in calls(log)]
@@ -174,3 +175,24 @@ def test_flight_options_are_checked(model, tmp_path, capsys):
     assert "Tello has no hold mode" in capsys.readouterr().err
     assert main([*base, "--drone", "warp://x"]) == 2
     assert "unknown drone scheme 'warp'" in capsys.readouterr().err
+
+
+def test_the_adapter_guard_holds_the_supervisor_bounds():
+    """``--max-speed`` / ``--max-yaw-rate`` reach the adapter's own clamp, not only the supervisor."""
+    import math
+
+    from depthnet.follow.types import VelocityCommand
+    from depthnet.station.cli import build_parser
+    from depthnet.station.options import open_flight
+
+    args = build_parser().parse_args(
+        ["--model", "m.onnx", "--source", "synthetic", "--max-speed", "0.3", "--max-yaw-rate", "20"]
+    )
+    flight = open_flight(args, "sim")
+    try:
+        assert flight.adapter.max_speed == pytest.approx(0.3)
+        assert flight.adapter.max_yaw_rate == pytest.approx(math.radians(20.0))
+        fast = flight.adapter.clamp(VelocityCommand(2.0, 0.0, 0.0, 3.0, "map"))
+        assert fast.speed == pytest.approx(0.3) and fast.yaw_rate == pytest.approx(math.radians(20.0))
+    finally:
+        flight.adapter.close()

@@ -37,7 +37,7 @@ class SimDrone(DroneAdapter):
         self.drone = drone
         self.t = 0.0
         self.sent = 0
-        self.max_speed = 0.0
+        self.fastest = 0.0  # the fastest the drone moved, m/s (max_speed is the adapter's bound)
         self.wind = np.zeros(2)
         self.connected = False
 
@@ -49,7 +49,7 @@ class SimDrone(DroneAdapter):
 
     def send(self, cmd: VelocityCommand, command: dict[str, Any] | None = None) -> None:
         with self.lock:
-            self.last = cmd
+            self.last = cmd if cmd.hold else self.clamp(cmd)  # the adapter's last guard, as on a real link
             self.sent += 1
 
     def land(self, timeout_s: float = 30.0) -> None:
@@ -71,7 +71,7 @@ class SimDrone(DroneAdapter):
         disturbance velocity."""
         cmd = self.last
         self.wind = self.drone.fly(t, duration, self.map_velocity(cmd), 0.0 if cmd.hold else cmd.yaw_rate)
-        self.max_speed = max(self.max_speed, self.drone.speed)
+        self.fastest = max(self.fastest, self.drone.speed)
         self.t = t + duration
         return self.wind
 
@@ -97,4 +97,4 @@ class SimDrone(DroneAdapter):
         return self.drone.landed
 
     def stats(self) -> dict[str, Any]:
-        return {"setpoints_sent": self.sent, "landed": self.landed, "max_speed_m_s": round(self.max_speed, 4)}
+        return {"setpoints_sent": self.sent, "landed": self.landed, "max_speed_m_s": round(self.fastest, 4)}

@@ -267,7 +267,13 @@ class Simulation:
             Disturbance(cfg.disturbance, np.random.default_rng(gust_ss)),
             cfg.physics_dt_s,
         )
-        self.adapter = SimDrone("sim", drone=self.drone, setpoint_hz=cfg.setpoint_hz)
+        self.adapter = SimDrone(
+            "sim",
+            drone=self.drone,
+            setpoint_hz=cfg.setpoint_hz,
+            max_speed=cfg.safety.max_speed,
+            max_yaw_rate=math.radians(cfg.safety.max_yaw_rate),
+        )
         self.adapter.connect()
         self.controller = TrackingController(cfg.controller)
         self.supervisor = Supervisor(cfg.safety, frame=cfg.controller.frame)

@@ -197,6 +197,7 @@ def finish(tracking: Tracking | None, source: Any, boxes: Any, summary: Any, ski
         summary.landed = stats["landed"]
         summary.setpoints_sent = stats["setpoints_sent"]
         summary.max_speed_m_s = stats["max_speed_m_s"]
+        live["adapter"] = stats["adapter"]  # the adapter's own counters: setpoint rate, largest gap, timings
     if tracking is not None:
         live.update(tracking.stats())
     summary.live = live
