@@ -8,7 +8,9 @@ read-out (`depthnet.follow.measure.measure_boxes`) and the controller
 ``controller.target=largest``, ``camera.readout=d_median``, ``tracker.track_buffer=10``,
 ``tracker=null`` for no tracker), and compares every command with the recorded one. It is open
 loop: the recorded poses and capture times are used as they were, whatever the new commands
-would have made the drone do. A safety supervisor, when a record carries its settings
+would have made the drone do. A record of the ground station (``kind: ground-station``) carries
+each frame's camera (focal, principal column, pitch) in its ``/target`` message; those values
+are used for that frame (a ``camera.*`` override still wins). A safety supervisor, when a record carries its settings
 (``safety``), is not re-run here: its recorded reports stay in the record.
 
 ``DIR/summary.json`` (DIR default: FILE's stem next to it): ``commands_equal`` (every command's
@@ -103,9 +105,12 @@ def replay(record: Record, overrides: dict[str, Any] | None = None) -> tuple[dic
     labels = set(record.run["track_labels"]) if record.run.get("track_labels") else None
     body = ctl_cfg.frame == "body"
     commands, diffs, mismatches, last_yaw = [], [], 0, None
+    given = (overrides or {}).get("camera") or {}
+    base = cam
     for s in record.steps:
         if s.depth is None:
             continue
+        cam = {**base, **((s.target or {}).get("camera") or {}), **given}
         dets = [Detection(tuple(box), label, score) for box, label, score, _ in s.detections]
         yaw = None if s.pose is None else s.pose[3]
         if tracker is not None:
@@ -145,7 +150,7 @@ def replay(record: Record, overrides: dict[str, Any] | None = None) -> tuple[dic
         settings={
             "controller": asdict(ctl_cfg),
             "tracker": asdict(trk_cfg) if trk_cfg else None,
-            "camera": cam,
+            "camera": base,
         },
         record=str(record.path),
         recorded=record.summary,

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from depthnet.record import ros2_msgs as m
+from depthnet.record.session import deferred_interrupts
 
 TOPICS = {
     "/camera/image": m.COMPRESSED,
@@ -107,11 +108,18 @@ class FlightRecorder:
         pose: Sequence[float] | None,
         target: dict[str, Any] | None = None,
         safety: dict[str, Any] | None = None,
+        t_ns: int | None = None,
     ) -> None:
-        """One frame captured at ``t`` seconds (sim time, or the wall clock's epoch seconds)."""
+        """One frame captured at ``t`` seconds (sim time, or the wall clock's epoch seconds;
+        ``t_ns``: the same in integer ns, exact). Ctrl-C / SIGTERM wait until the step is written
+        (`deferred_interrupts`): the file is never left with half a message."""
         if self.closed:
             return
-        t_ns = int(round(float(t) * 1e9))
+        t_ns = int(round(float(t) * 1e9)) if t_ns is None else int(t_ns)
+        with deferred_interrupts():
+            self._step(t_ns, image, depth, detections, command, pose, target, safety)
+
+    def _step(self, t_ns, image, depth, detections, command, pose, target, safety) -> None:
         if image is not None:
             import cv2
 
@@ -146,6 +154,10 @@ class FlightRecorder:
         if self.closed:
             return
         self.closed = True
+        with deferred_interrupts():
+            self._finish(summary)
+
+    def _finish(self, summary: dict[str, Any] | None) -> None:
         try:
             self._writer.add_metadata(
                 SUMMARY_META, {"summary": _json(summary or {}), "steps": str(self.steps)}

@@ -4,6 +4,8 @@
         [--calibration calib.yaml] [--pitch DEG] [--mount-offset DEG] [--focal PX]
         [--readout {17pt,d_min,d_avg,d_median}] [--camera-height M] [--out out.jsonl]
         [--video out.mp4] [--max-frames N] [--log FILE]
+        [--tracker on|off] [--target nearest|largest|center|id=N]
+        [--view HOST:PORT] [--record FILE.mcap]
     depthnet ground-station --model RUN/checkpoints/best.pt --source SRC ...
 
 ``--model`` may also be a depthnet checkpoint, run by PyTorch through the same inference path.
@@ -16,15 +18,18 @@ SRC: a video file, an image folder, a camera index (0), a stream URL, or ``synth
 (procedural rooms with their boxes: runs with nothing downloaded). A camera or a live stream is
 read by a thread that keeps only the newest frame (``--realtime`` plays files that way too);
 ``--boxes -`` / ``--boxes udp://HOST:PORT`` stream the detections, ``--detector`` runs YOLO in
-the loop, ``--control`` / ``--commands udp://HOST:PORT`` the tracking controller (docs/tracking.md). Schemas of the boxes file
+the loop, ``--control`` / ``--commands udp://HOST:PORT`` the tracking controller, the tracker
+(on by default: every box of a confirmed track has a ``track_id``), ``--view`` the operator's live
+view in Foxglove, ``--record`` the flight record (MCAP; ``depthnet replay``) (docs/tracking.md). Schemas of the boxes file
 and of the output lines: depthnet/station/boxes.py, depthnet/station/runner.py and
 docs/deployment.md. Exit status:
 
 * 0: the source ended (or --max-frames, or Ctrl-C), even with skipped frames;
 * 1: the run went, but an output is incomplete: depth-video frames were lost (their count is
   in the summary), or writing --out / --summary failed (the message names the file);
-* 2: a bad model, source, boxes file, calibration, option or output path, found before the
-  first frame (outputs are checked writable, and nothing is written, before the model loads).
+* 2: a bad model, source, boxes file, calibration, option or output path, a view port in use,
+  found before the first frame (outputs are checked writable, and nothing is written, before
+  the model loads).
 
 The console lines (stderr) also go to ``<--out stem>.log`` next to ``--out``, or to ``--log FILE``
 (`depthnet.logs`).
@@ -53,10 +58,12 @@ from depthnet.errors import (
 )
 from depthnet.files import check_output_path
 from depthnet.follow.config import ControlConfigError
+from depthnet.follow.correction import resolve_correction
 from depthnet.logs import LogWriter, logging_to
 from depthnet.precision import names
 from depthnet.runtime.loader import CHOICES, open_model
 from depthnet.station.boxes import DEFAULT_FPS, BoxesFileError
+from depthnet.station.observe import close_observers, open_recorder, open_view, run_settings
 from depthnet.station.options import (
     add_live_arguments,
     build_tracking,
@@ -67,6 +74,7 @@ from depthnet.station.options import (
 from depthnet.station.runner import RunnerOptions, run
 from depthnet.station.sources import SourceError, open_source
 from depthnet.station.video import probe_video_writer
+from depthnet.view.server import ViewError, parse_view
 
 log = logging.getLogger(__name__)
 
@@ -253,14 +261,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def check_outputs(args: argparse.Namespace) -> None:
-    """--out, --summary and --video: writable (and the video container openable), before any work.
+    """--out, --summary, --video and --record: writable (and the video container openable), the
+    --view address well formed, before any work.
 
     Nothing is written or truncated here (`check_output_path`); OutputPathError otherwise."""
     given = [
         (option, path)
-        for option, path in (("--out", args.out), ("--summary", args.summary), ("--video", args.video))
+        for option, path in (
+            ("--out", args.out),
+            ("--summary", args.summary),
+            ("--video", args.video),
+            ("--record", args.record),
+        )
         if path
     ]
+    if args.record and not str(args.record).endswith(".mcap"):
+        raise OutputPathError(f"--record: a record is an .mcap file, got {args.record!r}")
+    if args.view:
+        try:
+            parse_view(args.view, "--view")
+        except ViewError as e:
+            raise OutputPathError(str(e)) from None
     for option, path in given:
         check_output_path(path, option)
     resolved = [Path(path).resolve() for _, path in given]
@@ -300,6 +321,16 @@ def _write_summary(summary, path: str) -> bool:
     return True
 
 
+def _close_observers(observers: list, summary, error: BaseException | None) -> None:
+    """Finish the record with the run's summary (or what stopped it) and stop the view."""
+    if not observers:
+        return
+    doc = summary.to_dict() if summary is not None else {}
+    if error is not None:
+        doc = {**doc, "failed": f"{type(error).__name__}: {error}"}
+    close_observers(observers, doc)
+
+
 def _terminated(signum, frame) -> None:
     """SIGTERM ends the run as Ctrl-C does: the loop stops, the drone's on-exit action runs."""
     raise KeyboardInterrupt(f"signal {signum}")
@@ -335,7 +366,13 @@ def main(argv=None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    observers: list = []
+    summary = None
     try:
+        view = open_view(args.view)  # a port in use: an error before the model loads
+        if view is not None:
+            observers.append(view)
+            log.info(f"[ground-station] live view on {view.view.address} (Foxglove: docs/tracking.md)")
         model = open_model(
             args.model,
             device=args.provider,
@@ -357,6 +394,13 @@ def _run(args: argparse.Namespace) -> int:
         tracking = build_tracking(args)  # before the boxes: a stream binds its socket last
         boxes = None
         try:
+            if args.record:
+                applied, _ = resolve_correction(model, correction, args.calibration)
+                recorder = open_recorder(args.record, run_settings(args, tracking, applied, source, model))
+                observers.append(recorder)
+                log.info(f"[ground-station] recording to {args.record}")
+            if tracking is not None:
+                tracking.observers.extend(observers)
             if args.boxes:
                 tol = args.box_tolerance if args.box_tolerance is not None else 0.5 / source.fps
                 boxes = open_boxes(args.boxes, tolerance=tol, wait_s=args.box_wait)
@@ -404,6 +448,7 @@ def _run(args: argparse.Namespace) -> int:
         _close_out(out, args.out)
     except OutputWriteError as e:  # the run went, an output did not reach its file
         print(error_line(PROG, e), file=sys.stderr)
+        _close_observers(observers, summary, e)
         return 1
     except (
         FileNotFoundError,
@@ -415,7 +460,15 @@ def _run(args: argparse.Namespace) -> int:
         OSError,
     ) as e:
         log.error("%s", error_line(PROG, e))
+        _close_observers(observers, summary, e)
+        recorder = next((o.recorder for o in observers if hasattr(o, "recorder")), None)
+        if recorder is not None and recorder.steps == 0:  # refused before the first frame: no file left
+            Path(recorder.path).unlink(missing_ok=True)
         return 2
+    except BaseException as e:  # Ctrl-C outside the loop, an unexpected error: the record is finished
+        _close_observers(observers, summary, e)
+        raise
+    _close_observers(observers, summary, None)
     log.info("%s", summary.text())
     complete = _write_summary(summary, args.summary) if args.summary else True
     # lost depth-video frames are in the summary's "video" line; the exit status says so too

@@ -87,6 +87,11 @@ class Flight:
         p = self.adapter.telemetry().pose
         return None if p is None else (float(p[0]), float(p[1]), float(p[3]))
 
+    def full_pose(self) -> tuple[float, float, float, float] | None:
+        """(x, y, z, yaw) of the adapter's telemetry (map frame), or None when it reports none."""
+        p = self.adapter.telemetry().pose
+        return None if p is None else (float(p[0]), float(p[1]), float(p[2]), float(p[3]))
+
     def on_frame(self, command: Command, pose, depth, focal: float, pitch_down_deg: float) -> dict[str, Any]:
         """Supervise one frame's command; returns the line's ``safety`` field."""
         points = None

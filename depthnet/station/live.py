@@ -6,12 +6,18 @@ controller's commands to the drone. `depthnet.station.runner.run` calls the func
 this module once per frame, with ``tracking=None`` for a plain depth run:
 
 - :func:`detect` - with a detector (``--detector``), its boxes replace the source's;
+- :func:`track` - the frame's boxes through the tracker (``--tracker``, on by default), each
+  box of a confirmed track with its ``track_id``; the drone's pose is sampled here, once a frame;
 - :func:`line_fields` - the frame's extra output fields: ``queue_ms`` (capture -> start of
   processing), ``file`` (folder source), ``detect_ms`` (detector), ``control`` (the command);
 - :func:`latency_ms` - capture -> publication, so a queue in front of the runner shows;
 - :func:`finish` - frames dropped by a live source and the live counters into the summary; with
   a drone (``--drone``, `depthnet.station.flight.Flight`) the on-exit action first, then the
   flight's ``interventions``, ``landed``, ``setpoints_sent`` and ``max_speed_m_s``.
+
+The ``observers`` (``--view``, ``--record``: `depthnet.station.observe`) get each frame's step
+at the end of :func:`line_fields`: the image, the depth, the measurements with their track ids,
+the command, the pose, the safety report and the camera.
 
 The controller (`depthnet.follow.controller.TrackingController`) knows nothing of transports.
 With ``--drone URL`` its command goes through the safety supervisor to the drone adapter
@@ -24,6 +30,7 @@ at capture; `depthnet.follow.controller`). Schemas: docs/tracking.md.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -33,7 +40,7 @@ from depthnet.follow.controller import Command, TrackingController
 from depthnet.follow.types import Detection, Measurement
 from depthnet.station.sources import Frame
 
-__all__ = ["Tracking", "candidates", "detect", "finish", "latency_ms", "line_fields"]
+__all__ = ["Tracking", "candidates", "detect", "finish", "latency_ms", "line_fields", "track"]
 
 REPORT_FIRST = 5  # detector errors logged one by one, then only counted
 
@@ -53,6 +60,15 @@ class Tracking:
     commands: Any = None
     track_labels: frozenset[str] | None = None
     flight: Any = None  # `depthnet.station.flight.Flight` (``--drone``): supervisor and adapter
+    tracker: Any = None  # `depthnet.follow.tracker.ByteTracker` (``--tracker on``)
+    observers: list[Any] = field(default_factory=list)  # observe(step) once a frame (--view, --record)
+    frame_pose: tuple[float, float, float, float] | None = None  # the telemetry's pose of this frame
+    posed_frame: int | None = None  # the frame index `frame_pose` was sampled for
+    last_yaw: float | None = None
+    last_safety: dict[str, Any] | None = None
+    target_ids: list[int] = field(default_factory=list)  # the track ids followed, in order
+    identity_switches: int = 0  # the followed id changing within a TRACK phase
+    followed_id: int | None = None
     detector_errors: int = 0
     detector_ms: list[float] = field(default_factory=list)
     mode_switches: int = 0
@@ -86,6 +102,11 @@ class Tracking:
             out["commands_failed"] = self.commands_failed
         if self.flight is not None:
             out.update(self.flight.stats())
+        if self.tracker is not None:
+            out["tracks_confirmed"] = self.tracker.next_id - 1
+            if self.controller is not None:
+                out["target_track_ids"] = list(self.target_ids)
+                out["identity_switches"] = self.identity_switches
         return out
 
 
@@ -103,6 +124,40 @@ def detect(tracking: Tracking | None, frame: Frame, say: Callable[[Frame, str], 
         if tracking.detector_errors <= REPORT_FIRST:
             say(frame, f"detector failed ({type(e).__name__}: {e})")
     tracking.detector_ms.append(1000.0 * (time.perf_counter() - t0))
+
+
+def _sample_pose(tracking: Tracking, frame: Frame) -> tuple[float, float, float, float] | None:
+    """The drone's (x, y, z, yaw) for this frame, read from the telemetry once a frame, so the
+    tracker, the controller and the record see the same pose."""
+    if tracking.posed_frame != frame.index:
+        tracking.posed_frame = frame.index
+        tracking.frame_pose = tracking.flight.full_pose() if tracking.flight is not None else None
+    return tracking.frame_pose
+
+
+def _map_pose(tracking: Tracking, frame: Frame) -> tuple[float, float, float] | None:
+    """(x, y, yaw) for the controller in the map frame, None in the body frame."""
+    if tracking.flight is None or tracking.flight.frame != "map":
+        return None
+    p = _sample_pose(tracking, frame)
+    return None if p is None else (p[0], p[1], p[3])
+
+
+def track(tracking: Tracking | None, frame: Frame, detections: list[Detection], width: int, focal: float):
+    """The frame's detections with the tracker's ids (unchanged without a tracker). With the
+    drone's odometry (map frame) the tracker's predictions are turned by its yaw change since the
+    last frame; the frame's image is the tracker's appearance cue."""
+    if tracking is None or tracking.tracker is None:
+        return detections
+    pose = _map_pose(tracking, frame)
+    yaw = None if pose is None else pose[2]
+    change = None
+    if yaw is not None and tracking.last_yaw is not None:
+        change = math.remainder(yaw - tracking.last_yaw, 2 * math.pi)
+    tracking.last_yaw = yaw
+    return tracking.tracker.update(
+        detections, camera_yaw_change=change, focal=focal, cx=width / 2.0, image=frame.image
+    )
 
 
 def candidates(
@@ -125,16 +180,18 @@ def _control(
 ) -> dict[str, Any]:
     meas, index = candidates(measurements, tracking.track_labels)
     flight = tracking.flight
-    pose = flight.pose() if flight is not None else None
+    pose = _map_pose(tracking, frame)
     cmd = tracking.controller.step(frame.timestamp, pose, meas)
     safety = None
     if flight is not None:  # the supervisor sees the candidates' index, before the line's renumbering
         focal = camera.focal if camera is not None else 1.0
         pitch = camera.pitch_down_deg if camera is not None else 0.0
         safety = flight.on_frame(cmd, pose, depth, focal, pitch)
+    tracking.last_safety = safety
     if cmd.target is not None:
         cmd.target = index[cmd.target]  # from the candidates to the line's "boxes"
     tracking.modes[cmd.mode] = tracking.modes.get(cmd.mode, 0) + 1
+    _count_identity(tracking, cmd)
     tracking.mode_switches += bool(cmd.switched)
     tracking.last = cmd
     doc = cmd.to_json()
@@ -146,6 +203,21 @@ def _control(
     if safety is not None:
         doc["safety"] = safety
     return doc
+
+
+def _count_identity(tracking: Tracking, cmd: Command) -> None:
+    """The followed track ids and the switches between them within one TRACK phase."""
+    if cmd.mode != "TRACK":
+        tracking.followed_id = None
+        return
+    tid = cmd.track_id if cmd.target is not None else None
+    if tid is None:
+        return
+    if tracking.followed_id is not None and tid != tracking.followed_id:
+        tracking.identity_switches += 1
+    tracking.followed_id = tid
+    if tid not in tracking.target_ids:
+        tracking.target_ids.append(tid)
 
 
 def line_fields(
@@ -167,7 +239,36 @@ def line_fields(
         fields["detect_ms"] = round(tracking.detector_ms[-1], 2)
     if tracking is not None and tracking.controller is not None:
         fields["control"] = _control(tracking, frame, measurements, depth, camera)
+    if tracking is not None and tracking.observers:
+        _observe(tracking, frame, measurements, depth, camera)
     return fields
+
+
+def _observe(tracking: Tracking, frame: Frame, measurements, depth, camera) -> None:
+    """Hand the frame's step to each observer (the live view, the record)."""
+    cmd = tracking.last if tracking.controller is not None else None
+    now_wall, now = time.time(), time.perf_counter()
+    captured = frame.capture_time if frame.capture_time is not None else now
+    width = depth.shape[1] if depth is not None else frame.image.shape[1]
+    step = {
+        "t": frame.timestamp,
+        "stamp": now_wall - (now - captured),  # the capture time on the wall clock, s
+        "index": frame.index,
+        "image": frame.image,
+        "depth": depth,
+        "measurements": list(measurements),
+        "command": None if cmd is None else cmd.to_json(),
+        "target": None if cmd is None else cmd.target,
+        "pose": _sample_pose(tracking, frame),
+        "safety": tracking.last_safety if tracking.flight is not None else None,
+        "camera": {
+            "focal": float(camera.focal) if camera is not None else None,
+            "cx": width / 2.0,
+            "pitch_down_deg": float(camera.pitch_down_deg) if camera is not None else 0.0,
+        },
+    }
+    for o in tracking.observers:
+        o.observe(step)
 
 
 def latency_ms(frame: Frame, t0: float) -> float:

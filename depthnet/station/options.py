@@ -1,5 +1,6 @@
 """Command-line options of the live loop (``export/ground_station.py``): realtime playback,
-streamed boxes, the detector in the loop, the tracking controller and its UDP commands.
+streamed boxes, the detector in the loop, the tracker, the tracking controller and its UDP
+commands, the live view and the flight record.
 
 `add_live_arguments` adds the options to the ground station's parser; `open_boxes`,
 `build_tracking` and `close_live` turn them into the objects `depthnet.station.runner.run`
@@ -14,9 +15,11 @@ from dataclasses import fields
 from typing import Any
 
 from depthnet.drone.base import open_drone, scheme_of
-from depthnet.follow.config import control_configs
+from depthnet.follow.config import ControlConfigError, control_configs
 from depthnet.follow.controller import ControllerConfig, TrackingController
 from depthnet.follow.safety import SafetyConfig
+from depthnet.follow.target import POLICIES, parse_target
+from depthnet.follow.tracker import ByteTracker, TrackerConfig
 from depthnet.runtime.detector import COCO_NAMES, YoloDetector
 from depthnet.runtime.onnx_runtime import PROVIDERS
 from depthnet.station.box_stream import BoxStream, is_stream
@@ -38,6 +41,9 @@ CONTROLLER = ControllerConfig()  # the one home of the defaults: the dataclasses
 SAFETY = SafetyConfig()
 #: controller flags -> ControllerConfig fields
 CONTROLLER_FLAGS = {"d_desired": "--d-desired", "k_psi": "--k-psi", "k_p": "--k-p"}
+#: controller fields set from the tracker flags -> the flag named in their errors
+TRACKER_FLAGS = {"target": "--target", "follow_ids": "--tracker", "id_memory": "--track-buffer"}
+TRACKER = TrackerConfig()
 #: SafetyConfig field -> help (units; the default is appended from the dataclass)
 SAFETY_HELP = {
     "max_speed": "fastest velocity setpoint, m/s; a position setpoint lies at most max-speed x 1 s away",
@@ -72,13 +78,22 @@ def safety_flag(name: str) -> str:
 
 
 def _flag(group: str, name: str) -> str:
-    return CONTROLLER_FLAGS.get(name, f"--{name}") if group == "controller" else safety_flag(name)
+    if group != "controller":
+        return safety_flag(name)
+    return CONTROLLER_FLAGS.get(name) or TRACKER_FLAGS.get(name) or f"--{name}"
 
 
 def check_control_flags(args: argparse.Namespace, frame: str = "body"):
     """(ControllerConfig, SafetyConfig) of the flags through the one validation
     (`depthnet.follow.config.control_configs`); `ControlConfigError` naming the flag."""
     controller = {name: getattr(args, name) for name in CONTROLLER_FLAGS}
+    tracker = getattr(args, "tracker", "off") == "on"
+    if getattr(args, "target", None) is not None:
+        controller["target"] = str(args.target)
+    if tracker:  # the controller follows one track id, wanted as long as the tracker keeps it
+        controller.update(follow_ids=True, id_memory=args.track_buffer)
+    elif getattr(args, "target", None) is not None and args.target.kind == "id":
+        raise ControlConfigError(f"--target {args.target}: a track id needs the tracker (--tracker on)")
     if frame == "body":
         controller.update(frame="body", offset="bearing")
     safety = {f.name: getattr(args, f.name) for f in fields(SafetyConfig)}
@@ -104,6 +119,16 @@ def parse_classes(text: str) -> tuple[int, ...] | None:
     return tuple(ids)
 
 
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
 def _unit_interval(text: str) -> float:
     try:
         value = float(text)
@@ -112,6 +137,13 @@ def _unit_interval(text: str) -> float:
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
     return value
+
+
+def _target(text: str):
+    try:
+        return parse_target(text, "--target")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--target: ")) from None
 
 
 def add_live_arguments(p: argparse.ArgumentParser, positive, non_negative) -> None:
@@ -163,6 +195,27 @@ def add_live_arguments(p: argparse.ArgumentParser, positive, non_negative) -> No
         help="udp://HOST:PORT: send each command as one JSON datagram (implies --control); "
         "an alias of --drone udp://HOST:PORT where that adapter is installed",
     )
+    g.add_argument(
+        "--tracker",
+        choices=("on", "off"),
+        default="on",
+        help="the multi-object tracker (ByteTrack-style, depthnet.follow.tracker) on every frame's boxes: "
+        "each box of a confirmed track gets a track_id, and the controller follows one id from acquisition "
+        "(default on; off: no ids, the controller picks by IoU with its last box)",
+    )
+    g.add_argument(
+        "--track-buffer",
+        type=_count,
+        default=TRACKER.track_buffer,
+        help=f"frames a lost track is kept, and its id stays the target's ({TRACKER.track_buffer})",
+    )
+    g.add_argument(
+        "--target",
+        type=_target,
+        default=None,
+        help=f"whom to follow when the controller has no target: {', '.join(POLICIES)} or id=N "
+        "(default: nearest with the tracker, score without; simulate's target= key)",
+    )
     c = CONTROLLER
     g.add_argument(
         "--d-desired", type=_number, default=c.d_desired, help=f"stand-off distance, m ({c.d_desired:g})"
@@ -201,6 +254,21 @@ def add_live_arguments(p: argparse.ArgumentParser, positive, non_negative) -> No
         default=None,
         help="box label the controller may follow (repeatable; default: every box of the frame)",
     )
+    o = p.add_argument_group("live view and flight record (docs/tracking.md, docs/flying.md)")
+    o.add_argument(
+        "--view",
+        metavar="HOST:PORT",
+        help="serve the live view (Foxglove WebSocket: camera, colourised depth, boxes with track ids and "
+        "distances, drone pose, mode, command, safety); 127.0.0.1:8765 for this machine, 0.0.0.0:8765 "
+        "for the network; needs the [view] extra",
+    )
+    o.add_argument(
+        "--record",
+        metavar="FILE.mcap",
+        help="write the run into one MCAP file of ROS 2 messages (/camera/image, /depth/image 32FC1, "
+        "/detections with track ids, /target, /command, /drone/pose, /safety), finished after Ctrl-C or "
+        "SIGTERM too; depthnet replay FILE.mcap re-runs it; needs the [view] extra",
+    )
 
 
 def open_boxes(spec: str, *, tolerance: float, wait_s: float = 0.0) -> BoxIndex | BoxStream:
@@ -222,7 +290,10 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
         raise ValueError("--takeoff and --on-exit need --drone URL (a drone to fly)")
     if args.track_label and not control:
         raise ValueError("--track-label needs --control or --commands")
-    if args.detector is None and not control:
+    track = args.tracker == "on"
+    if args.target is not None and not control:
+        raise ValueError("--target needs --control, --commands or --drone (a controller to choose)")
+    if args.detector is None and not control and not track and not (args.view or args.record):
         return None
     if args.detector is not None and args.boxes:
         raise ValueError("--detector and --boxes both give the boxes: pass one of them")
@@ -251,8 +322,14 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
             except (OSError, ValueError) as e:
                 raise ValueError(f"--commands {args.commands}: {e}") from e
     labels = frozenset(args.track_label) if args.track_label else None
+    tracker = ByteTracker(TrackerConfig(track_buffer=args.track_buffer)) if track else None
     tracking = Tracking(
-        detector=detector, controller=controller, commands=commands, track_labels=labels, flight=flight
+        detector=detector,
+        controller=controller,
+        commands=commands,
+        track_labels=labels,
+        flight=flight,
+        tracker=tracker,
     )
     if flight is not None:
         flight.start()

@@ -242,10 +242,13 @@ def read_out(
     camera: FrameCamera,
     opts: RunnerOptions,
     correction=None,
+    track=None,
 ) -> tuple[list[Measurement], list[dict[str, Any]]]:
     """The `Measurement` of each detection of the frame (the boxes file's, else the source's own)
-    and its `box_record`."""
+    and its `box_record`; ``track``: detections -> detections with track ids (the tracker)."""
     dets = boxes.lookup(frame.index, frame.timestamp) if boxes is not None else (frame.detections or [])
+    if track is not None:
+        dets = track(dets)
     gt_depth = frame.gt_depth if frame.detections is not None else None
     meas = measure_boxes(
         depth,
@@ -396,7 +399,10 @@ def _publish(run: _Run, frame: Frame, depth, t0: float, boxes, tracking: live.Tr
     """The output stage of one frame: read-outs, scale, controller, JSON line, video."""
     t = time.perf_counter()
     camera = frame_camera(frame, depth.shape[1], run.opts)
-    meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction)
+    tracker = (
+        None if tracking is None else lambda d: live.track(tracking, frame, d, depth.shape[1], camera.focal)
+    )
+    meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction, tracker)
     scale = _scale(run, frame, depth, camera)
     extra = live.line_fields(tracking, frame, meas, t0, depth, camera)
     _write(run, frame, depth, records, scale, live.latency_ms(frame, t0), extra)
