@@ -107,7 +107,9 @@ def test_controller_fields_and_udp_commands(models, folder, tmp_path):
         rx.settimeout(5.0)
         url = f"udp://127.0.0.1:{rx.getsockname()[1]}"
         lines, summary = ground_station(
-            tmp_path, "--model", depth, "--source", folder, "--detector", detectors["v8"], "--commands", url
+            tmp_path,
+            *("--model", depth, "--source", folder, "--detector", detectors["v8"], "--commands", url),
+            *("--tracker", "off"),  # without ids the controller takes the highest score
         )
         datagrams = [json.loads(rx.recvfrom(65536)[0]) for _ in lines]
     controls = [line["control"] for line in lines]
@@ -155,6 +157,7 @@ def test_controller_label_filter_and_gains(models, folder, tmp_path):
         "--classes",
         "all",
         "--control",
+        *("--tracker", "off"),  # without ids the controller takes the highest score
     ]
     lines, _ = ground_station(tmp_path, *common)
     assert lines[-1]["boxes"][0]["label"] == "car" and lines[-1]["control"]["label"] == "car"
