@@ -1,0 +1,22 @@
+"""bench/tracker.py at a tiny size: a row per box count and cue, the CPU printed, the JSON written."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_tracker_bench_rows_and_json(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("bench_tracker", ROOT / "bench" / "tracker.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert len(bench.scene(4, 10)) == 10 and all(len(f) <= 4 for f in bench.scene(4, 10))
+    out = tmp_path / "t.json"
+    assert bench.main(["--boxes", "1", "3", "--frames", "8", "--runs", "1", "--json", str(out)]) == 0
+    assert "CPU:" in capsys.readouterr().out
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["boxes"], r["appearance"]) for r in rows] == [(1, False), (1, True), (3, False), (3, True)]
+    assert all(r["ms_per_frame"] > 0 and r["ms_p99"] >= 0 for r in rows)
