@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import socket
 import struct
 
@@ -104,3 +105,15 @@ def test_colourised_depth():
     assert out.shape == (1, 4, 3) and out.dtype == np.uint8
     assert (out[0, 2] == 0).all() and (out[0, 3] == 0).all()  # no depth: black
     assert not np.array_equal(out[0, 0], out[0, 1])
+
+
+def test_layout_file_is_the_sdk_layout_of_the_view_topics():
+    from pathlib import Path
+
+    from depthnet.view.layout import layout_json
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "foxglove_layout.json"
+    assert path.read_text() == layout_json()  # regenerate: python -m depthnet.view.layout
+    text = json.dumps(json.loads(path.read_text()))
+    named = set(re.findall(r'"(/[a-z/_]+)"', text))
+    assert named <= set(TOPICS) and {"/camera/image", "/camera/annotations", "/scene", "/control"} <= named
