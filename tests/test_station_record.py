@@ -216,3 +216,16 @@ def test_live_view_channels_while_the_station_runs(model, tmp_path):
     assert channels["/camera/image"]["schemaName"] == "foxglove.CompressedImage"
     assert channels["/camera/annotations"]["schemaName"] == "foxglove.ImageAnnotations"
     assert control["mode"] in ("SEARCH", "TRACK") and "track_id" in control
+
+
+def test_a_signal_during_a_record_step_waits_for_the_step():
+    from depthnet.record.session import deferred_interrupts
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred_interrupts():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the handler would have run here
+            done.append("step written")
+    assert done == ["step written"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
