@@ -59,6 +59,31 @@ FORBIDDEN = {
         "cli",
     },
     "checkpoint": {"models"},
+    # the live view and the flight records: below the ground station and the simulator, above the follow core
+    "view": {
+        "station",
+        "sim",
+        "runtime",
+        "drone",
+        "training",
+        "export",
+        "predict",
+        "evaluation",
+        "data",
+        "cli",
+    },
+    "record": {
+        "station",
+        "sim",
+        "runtime",
+        "drone",
+        "training",
+        "export",
+        "predict",
+        "evaluation",
+        "data",
+        "cli",
+    },
 }
 
 
