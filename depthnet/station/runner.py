@@ -16,13 +16,14 @@ Output (JSON lines, one per frame that produced a depth map; skipped frames have
 
     {"frame": int, "timestamp": float, "latency_ms": float, ["scale": float|null,]
      "boxes": [{"label", "score", "box": [x1, y1, x2, y2], "distance", "horizontal_distance",
-                "bearing" [, "raw_distance"] [, "distance_note"] [, "gt_distance"]}]}
+                "bearing" [, "track_id"] [, "raw_distance"] [, "distance_note"] [, "gt_distance"]}]}
 
 distance / horizontal_distance in metres, bearing in degrees (positive = left of the image
 centre). distance is null, with a ``distance_note`` saying why, where the box is empty or
 outside the frame, holds no valid depth, or its corrected distance is <= 0 (a correction
 with c_s < 0 inverts the raw output: never a negative distance). ``raw_distance`` (with a
-correction) is the read-out before the correction. ``gt_distance`` (synthetic source only) is
+correction) is the read-out before the correction. ``track_id``: the tracker's id of the box's
+confirmed track (`depthnet.station.live.track`). ``gt_distance`` (synthetic source only) is
 the same read-out on the rendered ground-truth depth.
 latency_ms runs from the frame's capture to its publication; the live loop's fields
 (``queue_ms``, ``file``, ``detect_ms``, ``control``) come from `depthnet.station.live`
