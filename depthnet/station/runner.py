@@ -16,13 +16,14 @@ Output (JSON lines, one per frame that produced a depth map; skipped frames have
 
     {"frame": int, "timestamp": float, "latency_ms": float, ["scale": float|null,]
      "boxes": [{"label", "score", "box": [x1, y1, x2, y2], "distance", "horizontal_distance",
-                "bearing" [, "raw_distance"] [, "distance_note"] [, "gt_distance"]}]}
+                "bearing" [, "track_id"] [, "raw_distance"] [, "distance_note"] [, "gt_distance"]}]}
 
 distance / horizontal_distance in metres, bearing in degrees (positive = left of the image
 centre). distance is null, with a ``distance_note`` saying why, where the box is empty or
 outside the frame, holds no valid depth, or its corrected distance is <= 0 (a correction
 with c_s < 0 inverts the raw output: never a negative distance). ``raw_distance`` (with a
-correction) is the read-out before the correction. ``gt_distance`` (synthetic source only) is
+correction) is the read-out before the correction. ``track_id``: the tracker's id of the box's
+confirmed track (`depthnet.station.live.track`). ``gt_distance`` (synthetic source only) is
 the same read-out on the rendered ground-truth depth.
 latency_ms runs from the frame's capture to its publication; the live loop's fields
 (``queue_ms``, ``file``, ``detect_ms``, ``control``) come from `depthnet.station.live`
@@ -242,10 +243,13 @@ def read_out(
     camera: FrameCamera,
     opts: RunnerOptions,
     correction=None,
+    track=None,
 ) -> tuple[list[Measurement], list[dict[str, Any]]]:
     """The `Measurement` of each detection of the frame (the boxes file's, else the source's own)
-    and its `box_record`."""
+    and its `box_record`; ``track``: detections -> detections with track ids (the tracker)."""
     dets = boxes.lookup(frame.index, frame.timestamp) if boxes is not None else (frame.detections or [])
+    if track is not None:
+        dets = track(dets)
     gt_depth = frame.gt_depth if frame.detections is not None else None
     meas = measure_boxes(
         depth,
@@ -396,7 +400,10 @@ def _publish(run: _Run, frame: Frame, depth, t0: float, boxes, tracking: live.Tr
     """The output stage of one frame: read-outs, scale, controller, JSON line, video."""
     t = time.perf_counter()
     camera = frame_camera(frame, depth.shape[1], run.opts)
-    meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction)
+    tracker = (
+        None if tracking is None else lambda d: live.track(tracking, frame, d, depth.shape[1], camera.focal)
+    )
+    meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction, tracker)
     scale = _scale(run, frame, depth, camera)
     extra = live.line_fields(tracking, frame, meas, t0, depth, camera)
     _write(run, frame, depth, records, scale, live.latency_ms(frame, t0), extra)
