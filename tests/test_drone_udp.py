@@ -18,11 +18,13 @@ def test_sends_the_command_with_velocity_fields():
         drone = open_drone(url, max_speed=0.5)
         drone.connect()
         try:
-            drone.send(VelocityCommand(3.0, 4.0, 0.0, 0.1, "map"), {"schema": "x", "mode": "TRACK"})
+            drone.send(
+                VelocityCommand(3.0, 4.0, 0.0, 0.1, "map"), {"schema": "x", "mode": "TRACK", "frame": 7}
+            )
             got = json.loads(rx.recv(65536))
-            assert got["mode"] == "TRACK" and got["schema"] == "x" and got["frame"] == "map"
+            assert got["mode"] == "TRACK" and got["schema"] == "x" and got["v_frame"] == "map"
             assert (got["vx"], got["vy"]) == pytest.approx((0.3, 0.4)) and got["yaw_rate"] == 0.1
-            assert got["v_hold"] is False
+            assert got["v_hold"] is False and got["frame"] == 7  # the video frame's index kept
             drone.land()
             got = json.loads(rx.recv(65536))
             assert got["action"] == "land" and got["v_hold"] is True and got["vx"] == 0.0

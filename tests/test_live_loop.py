@@ -111,7 +111,13 @@ def test_controller_fields_and_udp_commands(models, folder, tmp_path):
             *("--model", depth, "--source", folder, "--detector", detectors["v8"], "--commands", url),
             *("--tracker", "off"),  # without ids the controller takes the highest score
         )
-        datagrams = [json.loads(rx.recvfrom(65536)[0]) for _ in lines]
+        datagrams = []  # every setpoint of the run (20 Hz) and the landing, already queued
+        rx.settimeout(0.5)
+        try:
+            while True:
+                datagrams.append(json.loads(rx.recvfrom(65536)[0]))
+        except TimeoutError:
+            pass
     controls = [line["control"] for line in lines]
     assert [c["mode"] for c in controls] == ["SEARCH", "SEARCH", "TRACK", "TRACK", "TRACK"]
     assert [c["switched"] for c in controls] == [False, False, True, False, False]
@@ -137,11 +143,21 @@ def test_controller_fields_and_udp_commands(models, folder, tmp_path):
             (step * math.cos(c["psi_r"]), step * math.sin(c["psi_r"]))
         )
         assert not c["hold"]
-    assert [d["frame"] for d in datagrams] == [line["frame"] for line in lines]
-    for d, c in zip(datagrams, controls):
-        assert d.pop("schema") == "depthnet.command/1" and d.pop("frame") is not None and d == c
+    # --commands is --drone udp://: the supervised velocity at the setpoint rate, each datagram with
+    # the latest frame's command as its line shows it (``frame``: that frame's index), then landing
+    assert datagrams and datagrams[-1]["action"] == "land" and datagrams[-1]["v_hold"] is True
+    by_frame = {line["frame"]: c for line, c in zip(lines, controls)}
+    carried = [d for d in datagrams if "schema" in d]
+    assert carried and {d["frame"] for d in carried} <= set(by_frame)
+    velocity = ("vx", "vy", "vz", "yaw_rate", "v_frame", "v_hold", "action")
+    for d in datagrams:
+        assert math.hypot(d["vx"], d["vy"]) <= 0.5 + 1e-9 and (d["v_hold"] or d["v_frame"] == "body")
+    for d in carried:
+        c = {k: v for k, v in by_frame[d["frame"]].items() if k != "safety"}
+        assert d.pop("schema") == "depthnet.command/1"
+        assert {k: v for k, v in d.items() if k not in velocity and k != "frame"} == c
     live = summary["live"]
-    assert live["commands_sent"] == 5 and live["commands_failed"] == 0 and live["mode_switches"] == 1
+    assert summary["setpoints_sent"] == len(datagrams) and live["mode_switches"] == 1
     assert live["control_modes"] == {"SEARCH": 2, "TRACK": 3} and live["final_mode"] == "TRACK"
 
 

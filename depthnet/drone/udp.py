@@ -3,10 +3,13 @@
 Each `send` is one datagram (`depthnet.udp.UdpCommandSender`): the controller's
 command as it was (``command``, `depthnet.follow.controller.Command.to_json`, schema in
 docs/tracking.md) with the supervised velocity setpoint added: ``vx``, ``vy``, ``vz`` (m/s),
-``yaw_rate`` (rad/s, counter-clockwise positive), ``frame`` ("map" ENU / "body" FLU) and
-``v_hold`` (stop and hold), clamped to ``max_speed`` / ``max_yaw_rate``. The receiver flies it;
-nothing is streamed between commands, there is no link to check (``connect`` only opens the
-socket) and ``land`` / ``hover`` send one datagram with ``"action": "land"`` / ``"hover"``.
+``yaw_rate`` (rad/s, counter-clockwise positive), ``v_frame`` ("map" ENU / "body" FLU) and
+``v_hold`` (stop and hold), clamped to ``max_speed`` / ``max_yaw_rate``; the command's own
+``frame`` stays the index of the video frame it was computed from. The ground station sends one
+at every setpoint (``--setpoint-hz``), the latest frame's command with the supervisor's velocity
+of that instant; before the first frame only the velocity fields (a hold). There is no link to
+check (``connect`` only opens the socket); ``land`` / ``hover`` send one datagram with
+``"action": "land"`` / ``"hover"``.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ class UdpDrone(DroneAdapter):
         self.frame = frame
         self.sender = None
         self.failed = 0
+        self.closed_sent = 0
 
     def connect(self, timeout_s: float = 5.0) -> None:
         from depthnet.udp import UdpCommandSender
@@ -46,7 +50,7 @@ class UdpDrone(DroneAdapter):
         """The JSON object sent for ``cmd``: ``command`` plus the clamped velocity fields."""
         c = self.clamp(cmd)
         out = dict(command or {})
-        out.update(vx=c.vx, vy=c.vy, vz=c.vz, yaw_rate=c.yaw_rate, frame=c.frame, v_hold=bool(c.hold))
+        out.update(vx=c.vx, vy=c.vy, vz=c.vz, yaw_rate=c.yaw_rate, v_frame=c.frame, v_hold=bool(c.hold))
         return out
 
     def send(self, cmd: VelocityCommand, command: dict[str, Any] | None = None) -> None:
@@ -73,9 +77,11 @@ class UdpDrone(DroneAdapter):
         return Telemetry(t=time.monotonic(), link_alive=self.sender is not None)
 
     def stats(self) -> dict[str, Any]:
-        return {"setpoints_sent": 0 if self.sender is None else self.sender.sent, "send_failed": self.failed}
+        sent = self.closed_sent if self.sender is None else self.sender.sent
+        return {"setpoints_sent": sent, "send_failed": self.failed}
 
     def close(self) -> None:
         if self.sender is not None:
+            self.closed_sent = self.sender.sent  # the counters outlive the socket (the run's summary)
             self.sender.close()
             self.sender = None

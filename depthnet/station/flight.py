@@ -116,7 +116,6 @@ class Flight:
         fov = half_fov(depth.shape[1], focal) if depth is not None else None
         with self.lock:
             sp = self.supervisor.supervise(time.monotonic(), command, pose, points, fov)
-            self.command = command.to_json()
         return {
             "action": sp.action,
             "frame": sp.frame,
@@ -125,6 +124,12 @@ class Flight:
             "psi": round(sp.psi, 5),
             "interventions": list(sp.reasons),
         }
+
+    def publish(self, command: dict[str, Any]) -> None:
+        """The frame's command as the JSON line shows it (``frame``: its index), handed to the
+        adapter with every setpoint until the next frame's (the udp adapter sends it along)."""
+        with self.lock:
+            self.command = command
 
     # ----------------------------------------------------------------- setpoint rate
     def _loop(self) -> None:

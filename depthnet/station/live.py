@@ -195,6 +195,8 @@ def _control(
     tracking.mode_switches += bool(cmd.switched)
     tracking.last = cmd
     doc = cmd.to_json()
+    if flight is not None:
+        flight.publish({**doc, "frame": frame.index})
     if tracking.commands is not None:
         datagram = {**doc, "frame": frame.index}
         if not tracking.commands.send(datagram):
