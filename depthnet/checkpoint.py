@@ -79,6 +79,14 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     size = path.stat().st_size
     if size == 0:
         raise ValueError(f"cannot read checkpoint {path}: the file is empty (0 bytes)")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    # torch.save writes a zip archive (b"PK\x03\x04"); the legacy format is a pickle (b"\x80")
+    if not (magic.startswith(b"PK") or magic.startswith(b"\x80")) and not is_onnx_file(path):
+        raise ValueError(
+            f"cannot read checkpoint {path} ({size} bytes): not a PyTorch checkpoint (it starts with "
+            f"{magic!r}, not a torch.save archive); give RUN/checkpoints/best.pt or an exported model"
+        )
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # truncated file, pickle with arbitrary objects, not a torch file ...

@@ -380,9 +380,31 @@ def _check_writable(out: Path) -> str | None:
     return None
 
 
+#: options whose value may start with a minus sign (a negative focal is refused by its check,
+#: not taken for an unknown option: argparse reads "-500,500,48,32" as a flag)
+NUMBER_FLAGS = ("--intrinsics", "--hfov")
+
+
+def _numbers_after(argv: Sequence[str] | None, flags: Sequence[str]) -> list[str]:
+    """``argv`` with ``FLAG -NUMBER...`` written as ``FLAG=-NUMBER...`` for the given flags."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    out: list[str] = []
+    i = 0
+    while i < len(args):
+        a = args[i]
+        nxt = args[i + 1] if i + 1 < len(args) else ""
+        if a in flags and len(nxt) > 1 and nxt[0] == "-" and (nxt[1].isdigit() or nxt[1] == "."):
+            out.append(f"{a}={nxt}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)  # every option is checked here (argparse: exit 2)
+    args = parser.parse_args(_numbers_after(argv, NUMBER_FLAGS))  # every option checked here (exit 2)
     items, missing = expand_inputs(args.input)
     if not items:  # before the output folder is made
         print(error_line(PROG, "--input: no input files: " + "; ".join(missing)), file=sys.stderr)

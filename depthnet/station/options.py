@@ -314,7 +314,12 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
         frame = "body"
         if drone_url is not None:
             flight = open_flight(args, drone_url)  # the flags checked before the link comes up
-            flight.connect()
+            try:
+                flight.connect()
+            except (OSError, ValueError) as e:  # an unknown host, a port in use: the flag named
+                flag = "--commands" if args.drone in (None, "none") else "--drone"
+                text = str(e).removeprefix(f"{drone_url}: ").removeprefix(f"{drone_url!r}: ")
+                raise ValueError(f"{flag} {drone_url}: {text}") from e
             try:
                 flight.start()  # takes off when asked: the frame is the one the odometry allows after it
             except BaseException:
