@@ -312,6 +312,8 @@ def main(argv=None) -> int:
         check_control_flags(args)
     except ControlConfigError as e:
         parser.error(str(e))
+    if args.depth_rate == "newest" and args.pipeline == "off":  # before any work: RunnerOptions' rule
+        parser.error("--depth-rate newest runs the depth network in its own thread: not with --pipeline off")
     try:  # the outputs (and the log beside them) are checked before anything is written
         check_outputs(args)
         log_file = args.log or (Path(args.out).with_suffix(".log") if args.out else None)
@@ -375,6 +377,7 @@ def _run(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             log_every=args.log_every,
             pipeline={"on": True, "off": False}.get(args.pipeline),
+            depth_rate=None if args.depth_rate == "auto" else args.depth_rate,
         )
         if model.choice is not None:
             log.info(f"[ground-station] {model.choice.line()}")

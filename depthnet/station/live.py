@@ -33,7 +33,7 @@ from depthnet.follow.controller import Command, TrackingController
 from depthnet.follow.types import Detection, Measurement
 from depthnet.station.sources import Frame
 
-__all__ = ["Tracking", "candidates", "detect", "finish", "latency_ms", "line_fields"]
+__all__ = ["Tracking", "candidates", "detect", "finish", "latency_ms", "line_fields", "setpoint_hz"]
 
 REPORT_FIRST = 5  # detector errors logged one by one, then only counted
 
@@ -59,6 +59,8 @@ class Tracking:
     modes: dict[str, int] = field(default_factory=dict)
     commands_failed: int = 0
     last: Command | None = None
+    created: float = field(default_factory=time.perf_counter)  # the flight streams from about here ...
+    stream_end: float | None = None  # ... to here (`finish`, before the on-exit action)
 
     def __post_init__(self) -> None:
         map_pose = self.flight is not None and self.flight.frame == "map"
@@ -191,6 +193,7 @@ def finish(tracking: Tracking | None, source: Any, boxes: Any, summary: Any, ski
     if callable(box_stats):
         live.update(box_stats())
     if tracking is not None and tracking.flight is not None:
+        tracking.stream_end = time.perf_counter()
         tracking.flight.finish("end of run")  # the on-exit action, before its outcome is summarised
         stats = tracking.flight.stats()
         summary.interventions = stats["interventions"]
@@ -200,3 +203,13 @@ def finish(tracking: Tracking | None, source: Any, boxes: Any, summary: Any, ski
     if tracking is not None:
         live.update(tracking.stats())
     summary.live = live
+
+
+def setpoint_hz(tracking: Tracking | None) -> float | None:
+    """Setpoints the drone adapter sent a second, from the flight's start to the run's end (its
+    own thread's rate, ``--setpoint-hz``, whatever the frame rate); None without a drone."""
+    if tracking is None or tracking.flight is None or tracking.stream_end is None:
+        return None
+    streamed = tracking.stream_end - tracking.created
+    sent = tracking.flight.stats()["setpoints_sent"]
+    return round(sent / streamed, 3) if streamed > 0 else None

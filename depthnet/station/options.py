@@ -125,6 +125,16 @@ def add_live_arguments(p: argparse.ArgumentParser, positive, non_negative) -> No
         "camera indices and live stream URLs always work this way",
     )
     g.add_argument(
+        "--depth-rate",
+        choices=("auto", "every", "newest"),
+        default="auto",
+        help="every: the depth network on every frame before its line (reproducible lines); newest: the "
+        "detector (or boxes) and the controller on every frame, the depth network in its own thread on "
+        "the newest frame it can take, each box read out on the newest depth map (skipped frames and "
+        "the depth map's age are reported); auto (default): newest for cameras, live streams and "
+        "--realtime, every for files, folders and synthetic",
+    )
+    g.add_argument(
         "--box-wait",
         type=non_negative,
         default=0.0,

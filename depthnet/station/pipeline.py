@@ -23,6 +23,12 @@ the inference, instead of the sum of the stages.
 
 An exception in a stage thread stops the pipeline and is raised again in the calling thread;
 Ctrl-C (which only the main thread receives) stops the stage threads before it propagates.
+
+`NewestWorker` is the multi-rate loop's depth worker (``--depth-rate newest``,
+`depthnet.station.runner`): the calling thread offers it every frame, it runs the depth model
+on the newest frame offered whenever it is free (a one-slot queue: an offer replaces a frame
+the worker has not taken yet, and that frame is counted as skipped), and the calling thread
+reads its newest result without waiting.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ from typing import Any
 
 from depthnet.station.sources import Frame
 
-__all__ = ["Handoff", "HandoffClosed", "Overlap", "run_stages"]
+__all__ = ["Handoff", "HandoffClosed", "NewestWorker", "Overlap", "run_stages"]
 
 POLL_S = 0.1  # waits wake up this often, so Ctrl-C and a stop are noticed
 JOIN_S = 5.0  # how long a stopped stage thread is waited for (a read blocked on a dead stream)
@@ -103,6 +109,77 @@ class Overlap:
 
     def close(self) -> None:
         self._pool.shutdown(wait=True)
+
+
+class NewestWorker:
+    """Runs ``work(item)`` in one thread on the newest item offered (module docstring).
+
+    `offer` never waits: it puts the item into the one slot, replacing (and counting in
+    ``replaced``) an item the worker has not taken yet. The worker takes the slot's item when it
+    is free, runs ``work`` on it and keeps the result as the newest unless it is None (a failed
+    item). `latest` returns the newest result (None before the first). An exception raised by
+    ``work`` stops the worker and is raised again by the next `offer` or `latest` in the
+    caller's thread. `close` stops the worker once its current item is done; an item still in
+    the slot then counts as replaced.
+    """
+
+    def __init__(self, work: Callable[[Any], Any], name: str = "gs-worker") -> None:
+        self._work = work
+        self._cond = threading.Condition()
+        self._slot: Any = None
+        self._has_item = False
+        self._latest: Any = None
+        self._error: BaseException | None = None
+        self._closed = False
+        self.offered = self.taken = self.replaced = self.results = 0
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._thread.start()
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def offer(self, item: Any) -> None:
+        with self._cond:
+            self._raise()
+            self.replaced += self._has_item
+            self._slot, self._has_item = item, True
+            self.offered += 1
+            self._cond.notify_all()
+
+    def latest(self) -> Any:
+        with self._cond:
+            self._raise()
+            return self._latest
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while not self._has_item and not self._closed:
+                    self._cond.wait(POLL_S)
+                if self._closed:
+                    return
+                item, self._slot, self._has_item = self._slot, None, False
+                self.taken += 1
+            try:
+                result = self._work(item)
+            except BaseException as e:  # noqa: BLE001 - raised again in the caller's thread
+                with self._cond:
+                    self._error, self._closed = e, True
+                return
+            if result is not None:
+                with self._cond:
+                    self._latest = result
+                    self.results += 1
+
+    def close(self, timeout: float = JOIN_S) -> None:
+        with self._cond:
+            self._closed = True
+            self.replaced += self._has_item
+            self._slot, self._has_item = None, False
+            self._cond.notify_all()
+        self._thread.join(timeout)
 
 
 # items passed between the stages, in frame order

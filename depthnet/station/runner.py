@@ -27,6 +27,24 @@ the same read-out on the rendered ground-truth depth.
 latency_ms runs from the frame's capture to its publication; the live loop's fields
 (``queue_ms``, ``file``, ``detect_ms``, ``control``) come from `depthnet.station.live`
 (docs/tracking.md).
+
+**Depth rate** (``RunnerOptions.depth_rate``, ``--depth-rate``): ``every`` computes the depth map
+of every frame the loop takes before its line is written (one line a depth map, as above;
+sequential or overlapped by ``pipeline``). ``newest`` is the multi-rate loop: the boxes (the
+detector, the boxes file or stream, the source's own), the read-outs and the controller run on
+every frame in the calling thread, and the depth model runs in a worker thread
+(`depthnet.station.pipeline.NewestWorker`) on the newest frame it can take; frames it had no
+time for are counted (``depth_skipped``). Each frame's boxes are read out on the newest depth
+map there is, in the same image coordinates: the depth map is the model's output at the size of
+the frame it was computed on, and the box of the current frame is laid on it pixel for pixel, as
+if the camera had not moved since that frame (the bearing comes from the current box, so the
+yaw follows every detector frame; the distance is as old as the depth map). The line then also
+has ``depth_frame`` (the index of the frame the depth map was computed on, null before the
+first) and ``depth_age_ms`` (capture of the current frame minus capture of that frame). Before
+the first depth map the boxes have a bearing and no distance (``distance_note`` "no depth map
+yet"). ``None`` (``auto``): ``newest`` for newest-frame sources (a camera, a live stream,
+``--realtime``) unless ``pipeline`` is False, ``every`` for in-order ones (files, folders,
+synthetic: their lines stay reproducible).
 Full description: docs/deployment.md.
 """
 
@@ -47,18 +65,20 @@ import numpy as np
 from depthnet.camera import PAPER_FOCAL, PAPER_WIDTH, pinhole, scaled_focal
 from depthnet.distance import BOX_METHODS, box_distance
 from depthnet.errors import ModelInputError, OutputWriteError
-from depthnet.follow.correction import inverted_correction_warning, resolve_correction
+from depthnet.follow.correction import NOTE_NO_DEPTH, inverted_correction_warning, resolve_correction
 from depthnet.follow.measure import measure_boxes
 from depthnet.follow.types import Measurement
 from depthnet.scale import recover_scale, scale_consistency
 from depthnet.station import live
 from depthnet.station.boxes import BoxIndex
-from depthnet.station.pipeline import Overlap, run_stages
+from depthnet.station.pipeline import NewestWorker, Overlap, run_stages
 from depthnet.station.sources import Frame, FrameSource, NewestFrameSource
 from depthnet.station.summary import Summary
 from depthnet.station.video import VideoSink
 
 FATAL_AFTER_FAILURES = 3  # inference errors on the first frames, with no success: a configuration error
+DEPTH_RATES = ("every", "newest")  # --depth-rate (plus auto: None)
+NOTE_NO_DEPTH_YET = "no depth map yet"
 
 
 @dataclass
@@ -77,10 +97,32 @@ class RunnerOptions:
     # overlap reading, inference and output in threads (`depthnet.station.pipeline`);
     # None: on for newest-frame sources (a camera, a live stream, --realtime), off for in-order ones
     pipeline: bool | None = None
+    # "every": depth on every frame; "newest": the multi-rate loop (module docstring);
+    # None: newest for newest-frame sources unless pipeline is False, every for in-order ones
+    depth_rate: str | None = None
 
     def __post_init__(self) -> None:
         if self.readout not in BOX_METHODS:
             raise ValueError(f"readout must be one of {BOX_METHODS}, got {self.readout!r}")
+        if self.depth_rate is not None and self.depth_rate not in DEPTH_RATES:
+            raise ValueError(
+                f"--depth-rate: must be one of auto, {', '.join(DEPTH_RATES)}, got {self.depth_rate!r}"
+            )
+        if self.depth_rate == "newest" and self.pipeline is False:
+            raise ValueError(
+                "--depth-rate newest runs the depth model in its own thread beside the loop: "
+                "it cannot run with --pipeline off (use --depth-rate every, or leave --pipeline auto)"
+            )
+
+
+@dataclass
+class DepthMap:
+    """A depth map of the multi-rate loop and the frame it was computed on."""
+
+    frame: Frame
+    depth: np.ndarray  # raw depth, metres, the size of ``frame.image``
+    scale: float | None  # ground-plane scale of this map (``camera_height``), rounded
+    done: float  # perf_counter() when it was ready
 
 
 @dataclass
@@ -109,7 +151,12 @@ class _Run:
     skips: Counter[str] = field(default_factory=Counter)
     failures_in_a_row: int = 0
     inferred: int = 0  # depth maps computed (the output stage may not have written them yet)
+    depth_ages_ms: list[float] = field(default_factory=list)  # multi-rate loop: each line's depth age
+    no_depth_yet: int = 0  # multi-rate loop: lines written before the first depth map
+    loop_s: float | None = None  # seconds the loop ran (start to the source's end)
     stage_ms: dict[str, list[float]] = field(default_factory=dict)  # stage -> per-frame times
+    depth_rate: str = "every"  # the loop that runs (`depth_rate`)
+    depth_worker: NewestWorker | None = None  # the multi-rate loop's depth worker
     lock: threading.Lock = field(default_factory=threading.Lock)  # the stages' shared counters and log
 
     def say(self, frame: Frame, text: str) -> None:
@@ -359,6 +406,14 @@ def _finish(run: _Run, end_reason: str) -> Summary:
 
 
 # ----------------------------------------------------------------------------- the loop
+def depth_rate(source: FrameSource, opts: RunnerOptions) -> str:
+    """``opts.depth_rate``, else ``newest`` for newest-frame sources (a camera, a live stream,
+    ``--realtime``) unless the pipeline is switched off, ``every`` for in-order ones."""
+    if opts.depth_rate is not None:
+        return opts.depth_rate
+    return "newest" if isinstance(source, NewestFrameSource) and opts.pipeline is not False else "every"
+
+
 def pipelined(source: FrameSource, opts: RunnerOptions) -> bool:
     """Whether the loop runs overlapped: ``opts.pipeline``, else on for newest-frame sources
     (a camera, a live stream, ``--realtime``: a stream the model may not keep up with) and off
@@ -403,6 +458,52 @@ def _publish(run: _Run, frame: Frame, depth, t0: float, boxes, tracking: live.Tr
     run.timed("output", t)
 
 
+def _depth_map(run: _Run, frame: Frame) -> DepthMap | None:
+    """The multi-rate loop's worker step: the frame's depth map and its scale (None: failed)."""
+    t = time.perf_counter()
+    depth = _infer(run, frame)
+    run.timed("infer", t)
+    if depth is None:
+        return None
+    scale = _scale(run, frame, depth, frame_camera(frame, depth.shape[1], run.opts))
+    return DepthMap(frame, depth, scale, time.perf_counter())
+
+
+def _age_ms(frame: Frame, older: Frame) -> float:
+    """How much older ``older`` is than ``frame``: their capture times, else their timestamps."""
+    if frame.capture_time is not None and older.capture_time is not None:
+        return 1000.0 * (frame.capture_time - older.capture_time)
+    return 1000.0 * (frame.timestamp - older.timestamp)
+
+
+def _publish_newest(
+    run: _Run, frame: Frame, dmap: DepthMap | None, t0: float, boxes, tracking: live.Tracking | None
+) -> None:
+    """The multi-rate loop's output for one frame: its boxes read out on the newest depth map
+    ``dmap`` (same image coordinates: the module docstring), the controller, the JSON line."""
+    t = time.perf_counter()
+    if dmap is not None:
+        depth = dmap.depth
+        age = round(max(0.0, _age_ms(frame, dmap.frame)), 2)
+        run.depth_ages_ms.append(age)
+        depth_fields = {"depth_frame": dmap.frame.index, "depth_age_ms": age}
+    else:  # nothing to read yet: the boxes keep their bearing, their distance says why it is missing
+        depth = np.full(frame.image.shape[:2], np.nan, np.float32)
+        run.no_depth_yet += 1
+        depth_fields = {"depth_frame": None, "depth_age_ms": None}
+    camera = frame_camera(frame, depth.shape[1], run.opts)
+    meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction)
+    if dmap is None:
+        meas = [m._replace(note=NOTE_NO_DEPTH_YET) if m.note == NOTE_NO_DEPTH else m for m in meas]
+        for r in records:
+            if r.get("distance_note") == NOTE_NO_DEPTH:
+                r["distance_note"] = NOTE_NO_DEPTH_YET
+    extra = {**depth_fields, **live.line_fields(tracking, frame, meas, t0, dmap and dmap.depth, camera)}
+    scale = dmap.scale if dmap is not None else None
+    _write(run, frame, depth, records, scale, live.latency_ms(frame, t0), extra)
+    run.timed("output", t)
+
+
 def _sequential(run: _Run, frames, source: FrameSource, boxes, tracking) -> str | None:
     while True:
         frame, end_reason = _read(frames, source, run)
@@ -414,6 +515,32 @@ def _sequential(run: _Run, frames, source: FrameSource, boxes, tracking) -> str 
         result = _depth(run, frame, tracking, None)
         if result is not None:
             _publish(run, frame, *result, boxes, tracking)
+
+
+def _newest(run: _Run, frames, source: FrameSource, boxes, tracking) -> str | None:
+    """The multi-rate loop (module docstring): boxes, read-outs and controller on every frame
+    here, the depth model in its worker on the newest frame it can take."""
+    worker = NewestWorker(lambda frame: _depth_map(run, frame), name="gs-depth")
+    run.depth_worker = worker
+    try:
+        while True:
+            frame, end_reason = _read(frames, source, run)
+            if frame is None:
+                break
+            if frame.image is None:
+                _skip(run, frame)
+                continue
+            t0 = time.perf_counter()
+            worker.offer(frame)  # first: the worker starts on this frame if it is free
+            if tracking is not None and tracking.detector is not None:
+                t = time.perf_counter()
+                live.detect(tracking, frame, run.say)
+                run.timed("detect", t)
+            _publish_newest(run, frame, worker.latest(), t0, boxes, tracking)
+    finally:
+        worker.close()
+    worker.latest()  # an error of the worker's last frame still stops the run
+    return end_reason
 
 
 def _overlapped(run: _Run, frames, source: FrameSource, boxes, tracking) -> str | None:
@@ -459,8 +586,12 @@ def run(
     time per frame either way (``stage_ms``).
     """
     state = _start(model, source, options or RunnerOptions(), out, video, log)
-    state.summary.pipeline = pipelined(source, state.opts)
-    loop = _overlapped if state.summary.pipeline else _sequential
+    state.depth_rate = depth_rate(source, state.opts)
+    if state.depth_rate == "newest":
+        state.summary.pipeline, loop = True, _newest  # the depth runs beside the loop
+    else:
+        state.summary.pipeline = pipelined(source, state.opts)
+        loop = _overlapped if state.summary.pipeline else _sequential
     end_reason = None
     frames = iter(source)
     try:
@@ -468,8 +599,46 @@ def run(
     except KeyboardInterrupt:
         end_reason = "interrupted"
     finally:
+        state.loop_s = time.perf_counter() - state.start
         source.close()
         if state.sink is not None:
             state.sink.close()
     live.finish(tracking, source, boxes, state.summary, state.skips)
-    return _finish(state, end_reason or source.end_reason)
+    summary = _finish(state, end_reason or source.end_reason)
+    summary.live.update(_rates(state, tracking))
+    return summary
+
+
+def _rates(run: _Run, tracking: live.Tracking | None) -> dict[str, Any]:
+    """The loop's rates over the time it ran (``loop_s``), and the multi-rate loop's counters:
+    ``detector_hz`` (frames whose boxes were produced: the detector's runs, else the frames read
+    out), ``depth_hz`` (depth maps), ``control_hz`` (controller steps), ``setpoint_hz`` (setpoints
+    the drone adapter sent, over the time it streamed)."""
+    loop_s = run.loop_s or 0.0
+
+    def hz(n: int | None) -> float | None:
+        return None if n is None or loop_s <= 0 else round(n / loop_s, 3)
+
+    detector = tracking is not None and tracking.detector is not None
+    out: dict[str, Any] = {
+        "depth_rate": run.depth_rate,
+        "loop_s": round(loop_s, 3),
+        "detector_hz": hz(len(tracking.detector_ms) if detector else run.summary.frames_processed),
+        "depth_hz": hz(run.inferred),
+        "control_hz": hz(
+            sum(tracking.modes.values()) if tracking is not None and tracking.controller else None
+        ),
+        "setpoint_hz": live.setpoint_hz(tracking),
+    }
+    worker = run.depth_worker
+    if worker is not None:
+        ages = run.depth_ages_ms
+        out.update(
+            depth_frames_offered=worker.offered,
+            depth_frames_taken=worker.taken,
+            depth_skipped=worker.replaced,
+            lines_without_depth=run.no_depth_yet,
+            depth_age_ms_p50=round(float(np.median(ages)), 2) if ages else None,
+            depth_age_ms_max=round(float(max(ages)), 2) if ages else None,
+        )
+    return out
