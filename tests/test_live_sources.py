@@ -87,7 +87,10 @@ def test_live_camera_keeps_the_newest_frame_and_counts_the_dropped():
     assert capture.live
     source = NewestFrameSource(capture)
     out = StringIO()
-    summary = run(model, source, options=RunnerOptions(max_frames=12, log_every=0), out=out)
+    # the depth network on every frame the loop takes (--depth-rate every; newest: tests/test_multirate.py)
+    summary = run(
+        model, source, options=RunnerOptions(max_frames=12, log_every=0, depth_rate="every"), out=out
+    )
     lines = lines_of(out)
     frames = [line["frame"] for line in lines]
     assert len(lines) == 12 and summary.end_reason == "max frames (12)"
@@ -126,7 +129,7 @@ def test_folder_in_order_or_in_real_time(tmp_path):
     source = open_source(str(folder), fps=50.0, realtime=True)  # 8 frames in 0.16 s, 0.05 s a frame
     assert isinstance(source, NewestFrameSource) and source.pace
     out, t0 = StringIO(), time.perf_counter()
-    summary = run(SlowModel(0.05), source, options=RunnerOptions(log_every=0), out=out)
+    summary = run(SlowModel(0.05), source, options=RunnerOptions(log_every=0, depth_rate="every"), out=out)
     wall = time.perf_counter() - t0
     lines = lines_of(out)
     frames = [line["frame"] for line in lines]

@@ -152,7 +152,7 @@ def test_every_is_the_default_for_in_order_sources_and_keeps_the_lines(tmp_path)
         summary = run(
             SlowModel(0.0), FolderSource(folder), options=RunnerOptions(log_every=0, depth_rate=mode), out=out
         )
-        assert summary.live["depth_rate"] == "every" and "depth_skipped" not in summary.live
+        assert "depth_rate" not in summary.live and summary.live == {}  # a plain depth run, as before
         runs.append(
             [{k: v for k, v in line.items() if k not in ("latency_ms", "queue_ms")} for line in lines_of(out)]
         )

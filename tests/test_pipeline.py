@@ -292,7 +292,9 @@ def test_live_camera_is_pipelined_by_default_and_keeps_up():
     source = NewestFrameSource(CaptureSource("fake-camera", capture=FakeCamera(0.005)))
     assert pipelined(source, RunnerOptions()) and not pipelined(FastSource(1, 0), RunnerOptions())
     out = SlowOut(0.015)
-    summary = run(model, source, options=RunnerOptions(max_frames=30, log_every=0), out=out)
+    summary = run(
+        model, source, options=RunnerOptions(max_frames=30, log_every=0, depth_rate="every"), out=out
+    )
     lines = lines_of(out)
     assert summary.pipeline and len(lines) == 30 and summary.end_reason == "max frames (30)"
     frames = [line["frame"] for line in lines]

@@ -605,7 +605,10 @@ def run(
             state.sink.close()
     live.finish(tracking, source, boxes, state.summary, state.skips)
     summary = _finish(state, end_reason or source.end_reason)
-    summary.live.update(_rates(state, tracking))
+    if (
+        tracking is not None or state.depth_rate == "newest"
+    ):  # a plain depth run: its publication rate says it
+        summary.live.update(_rates(state, tracking))
     return summary
 
 
