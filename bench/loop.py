@@ -1,7 +1,8 @@
-"""The live loop at the drone's 480x640, per stage and end to end, beside the depth network alone.
+"""The live loop at the drone's 480x640, per stage and end to end, and its rates in both depth modes.
 
-    python bench/loop.py [--models depthnet_b0 depthnet_b2 depthnet_b4] [--runs 5 --warmup 1]
-                         [--backend onnx|openvino|torch] [--precision fp32|bf16]
+    python bench/loop.py [--models depthnet_b0 depthnet_b4] [--runs 5 --warmup 1]
+                         [--backend onnx openvino torch] [--precision auto|fp32|bf16]
+                         [--seconds 10] [--fps 30] [--setpoint-hz 20]
                          [--detector yolo.onnx] [--threads N] [--json FILE]
 
 One frame of the closed-loop simulation (`depthnet.sim`: a room with a pedestrian 2 m ahead,
@@ -26,6 +27,17 @@ nothing passes the threshold and NMS has little to do. The read-out and the cont
 renderer's box of the pedestrian. Stages are timed round-robin (each round runs every stage once)
 so they share the background load of these shared machines; the loop rate is 1000 / loop ms, and
 ``loop / depth`` the cost of the loop relative to the network alone, both from the same run.
+
+**Rates** (``--seconds`` > 0): then the ground station's own loop (`depthnet.station.runner.run`)
+runs for ``--seconds`` on a stream of the same frame played at ``--fps`` (a newest-frame source,
+as a drone's video is), with the detector in the loop (the stand-in's cost, the renderer's box
+of the pedestrian as its output), the controller in the body frame and a flight (the safety
+supervisor and the ``none`` drone adapter, whose sender thread streams at ``--setpoint-hz``),
+once with ``--depth-rate every`` (the depth network on every frame the loop takes: the
+sequential rate) and once with ``--depth-rate newest`` (the detector and the controller on every
+frame, the depth network in its worker on the newest frame). Each run reports the detector,
+depth, control and setpoint rates of its summary, the frames the depth worker skipped and the
+depth map's median age.
 """
 
 from __future__ import annotations
@@ -37,27 +49,37 @@ import statistics
 import sys
 import tempfile
 import time
+from io import StringIO
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from depthnet.drone.base import open_drone
 from depthnet.export.exporter import export_onnx
-from depthnet.follow.controller import TrackingController
+from depthnet.follow.controller import ControllerConfig, TrackingController
 from depthnet.follow.measure import measure_boxes
+from depthnet.follow.safety import SafetyConfig
 from depthnet.follow.types import Detection
 from depthnet.models import build_model, count_flops
 from depthnet.runtime.detector import YoloDetector
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.runtime.torch_runtime import TorchDepthModel
 from depthnet.sim import SimConfig, Simulation
+from depthnet.station.flight import Flight
+from depthnet.station.live import Tracking
+from depthnet.station.runner import RunnerOptions, run
+from depthnet.station.sources import Frame, FrameSource, NewestFrameSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, also when loaded by path
+from benchargs import count, seconds  # noqa: E402
 from deploy_paths import cpu_name  # noqa: E402
 
 from depthnet.runtime.cpu import detect  # noqa: E402
 
 STAGES = ("detector", "depth", "readout", "control", "loop")
+DEPTH_RATES = ("every", "newest")
+RATES = ("detector_hz", "depth_hz", "control_hz", "setpoint_hz")
 
 
 def _conv(cin: int, cout: int, stride: int = 1, k: int = 3) -> nn.Module:
@@ -108,18 +130,19 @@ def stand_in_detector(path: Path, side: int) -> tuple[Path, float]:
     return path, gflops
 
 
-def depth_model(name: str, args, workdir: Path, size: tuple[int, int]):
-    """A randomly initialised depth network as the ground station runs it."""
-    torch.manual_seed(0)
-    net = build_model(name).eval()
-    if args.backend == "torch":
-        return TorchDepthModel(net, args.precision, threads=args.threads)
+def depth_model(name: str, backend: str, precision: str, args, workdir: Path, size: tuple[int, int]):
+    """A randomly initialised depth network as the ground station runs it (exported once per model)."""
     path = workdir / f"{name}.onnx"
-    export_onnx(net, path, embed_preprocessing=True)
-    if args.backend == "openvino":
+    if backend == "torch" or not path.exists():
+        torch.manual_seed(0)
+        net = build_model(name).eval()
+        if backend == "torch":
+            return TorchDepthModel(net, precision, threads=args.threads)
+        export_onnx(net, path, embed_preprocessing=True)
+    if backend == "openvino":
         from depthnet.runtime.openvino_runtime import OpenVinoDepthModel
 
-        return OpenVinoDepthModel(path, args.precision, size=size, threads=args.threads, cache=False)
+        return OpenVinoDepthModel(path, precision, size=size, threads=args.threads, cache=False)
     return OnnxDepthModel(path, threads=args.threads)
 
 
@@ -152,8 +175,9 @@ def time_round_robin(calls: dict, runs: int, warmup: int) -> dict[str, list[floa
     return times
 
 
-def bench_model(name: str, detector, args, workdir: Path, frame, box, cfg, pose) -> dict:
-    model = depth_model(name, args, workdir, frame.shape[:2])
+def bench_model(
+    model, name: str, backend: str, precision: str, detector, args, frame, box, cfg, pose
+) -> dict:
     controller = TrackingController(cfg.controller)
     fx = cfg.focal_px * frame.shape[1] / 640.0
     pitch = cfg.drone.pitch_down_deg
@@ -186,8 +210,8 @@ def bench_model(name: str, detector, args, workdir: Path, frame, box, cfg, pose)
     med = {s: statistics.median(times[s]) for s in STAGES}
     return {
         "model": name,
-        "backend": args.backend,
-        "precision": args.precision,
+        "backend": backend,
+        "precision": precision,
         "median_ms": med,
         "min_ms": {s: min(times[s]) for s in STAGES},
         "loop_hz": 1e3 / med["loop"],
@@ -196,6 +220,81 @@ def bench_model(name: str, detector, args, workdir: Path, frame, box, cfg, pose)
         "share_of_stages": {s: med[s] / sum(med[x] for x in STAGES[:4]) for s in STAGES[:4]},
         "providers": list(getattr(model, "providers", [])),
     }
+
+
+class RepeatedFrame(FrameSource):
+    """The benchmark frame, ``fps`` times a second for ``seconds`` (a stream to play in real time)."""
+
+    name = "benchmark frame"
+
+    def __init__(self, image, camera: dict, fps: float, seconds: float) -> None:
+        self.image, self.camera, self.fps = image, camera, float(fps)
+        self.n = max(1, round(seconds * fps))
+
+    def __iter__(self):
+        for i in range(self.n):
+            yield Frame(i, i / self.fps, self.image, camera=self.camera)
+        self.end_reason = f"{self.n} frames played"
+
+
+class BoxDetector:
+    """The detector's cost on every frame, the renderer's box of the pedestrian as its output
+    (the stand-in's random weights detect nothing)."""
+
+    def __init__(self, detector: YoloDetector, box) -> None:
+        self.detector, self.box = detector, tuple(float(v) for v in box)
+
+    def __call__(self, image) -> list[Detection]:
+        self.detector.detect(image)
+        return [Detection(self.box, "person", 0.9)]
+
+
+def loop_rates(model, detector, mode: str, args, frame, box, cfg) -> dict:
+    """The ground station's loop (`depthnet.station.runner.run`) for ``--seconds`` in ``mode``
+    (``--depth-rate``): its detector, depth, control and setpoint rates (module docstring)."""
+    camera = {"focal": cfg.focal_px * frame.shape[1] / 640.0, "pitch_down_deg": cfg.drone.pitch_down_deg}
+    flight = Flight(open_drone("none", setpoint_hz=args.setpoint_hz), SafetyConfig(), on_exit="land")
+    flight.connect()
+    tracking = Tracking(
+        detector=BoxDetector(detector, box),
+        controller=TrackingController(ControllerConfig(frame="body", offset="bearing")),
+        flight=flight,
+    )
+    flight.start()
+    source = NewestFrameSource(RepeatedFrame(frame, camera, args.fps, args.seconds), pace=True)
+    summary = run(
+        model, source, options=RunnerOptions(log_every=0, depth_rate=mode), tracking=tracking, log=StringIO()
+    )
+    live = summary.live
+    return {
+        "mode": mode,
+        **{k: live[k] for k in RATES},
+        "frames": summary.frames_received,
+        "frames_dropped": live.get("source_dropped", 0),  # frames the loop itself had no time for
+        "depth_skipped": live.get("depth_skipped"),  # frames the depth worker had no time for
+        "depth_age_ms_p50": live.get("depth_age_ms_p50"),
+        "control_modes": live.get("control_modes"),
+        "loop_s": live["loop_s"],
+    }
+
+
+def rates_markdown(rows: list[dict]) -> str:
+    lines = [
+        "| model | --depth-rate | detector Hz | depth Hz | control Hz | setpoint Hz | frames dropped | depth skipped | depth age p50 ms |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        for m in r["rates"]:
+
+            def f(v, spec=".2f"):
+                return "-" if v is None else format(v, spec)
+
+            lines.append(
+                f"| {r['model']} ({r['backend']} {r['precision']}) | {m['mode']} | {f(m['detector_hz'])} | "
+                f"{f(m['depth_hz'])} | {f(m['control_hz'])} | {f(m['setpoint_hz'])} | {m['frames_dropped']} of "
+                f"{m['frames']} | {f(m['depth_skipped'], 'd')} | {f(m['depth_age_ms_p50'], '.0f')} |"
+            )
+    return "\n".join(lines) + "\n"
 
 
 def markdown(rows: list[dict], note: str) -> str:
@@ -209,19 +308,34 @@ def markdown(rows: list[dict], note: str) -> str:
             f"| {r['model']} ({r['backend']} {r['precision']}) | {m['detector']:.1f} | {m['depth']:.1f} | {m['readout']:.3f} | "
             f"{m['control']:.3f} | {m['loop']:.1f} | {r['loop_hz']:.2f} | {r['depth_hz']:.2f} | {r['loop_over_depth']:.2f} |"
         )
-    return "\n".join(lines) + f"\n\n{note}\n"
+    rates = rates_markdown(rows) if any(r.get("rates") for r in rows) else ""
+    return "\n".join(lines) + "\n\n" + (rates + "\n" if rates else "") + f"{note}\n"
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python bench/loop.py", description=__doc__.split("\n")[0])
-    p.add_argument("--models", nargs="+", default=["depthnet_b0"], help="depth networks (random init)")
-    p.add_argument("--size", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
-    p.add_argument("--runs", type=int, default=5, help="timed rounds (median reported)")
-    p.add_argument("--warmup", type=int, default=1)
-    p.add_argument("--backend", choices=("onnx", "openvino", "torch"), default="onnx")
     p.add_argument(
-        "--precision", choices=("fp32", "bf16"), default="fp32", help="openvino / torch: depth (and detector)"
+        "--models", nargs="+", default=["depthnet_b0", "depthnet_b4"], help="depth networks (random init)"
     )
+    p.add_argument("--size", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
+    p.add_argument("--runs", type=count(1), default=5, help="timed rounds (median reported)")
+    p.add_argument("--warmup", type=count(0), default=1)
+    p.add_argument(
+        "--backend", nargs="+", choices=("onnx", "openvino", "torch"), default=["onnx", "openvino"],
+        help="runtimes of the depth network (and the detector: ONNX Runtime, or OpenVINO with openvino)",
+    )  # fmt: skip
+    p.add_argument(
+        "--precision",
+        choices=("auto", "fp32", "bf16"),
+        default="auto",
+        help="openvino / torch: depth (and detector) precision; auto: bf16 where the CPU runs it natively, "
+        "else fp32 (ONNX Runtime: fp32, the exported file's)",
+    )
+    p.add_argument(
+        "--seconds", type=seconds, default=10.0, help="each rate run of the loop (0: stage times only)"
+    )
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate of the stream in the rate runs")
+    p.add_argument("--setpoint-hz", type=float, default=20.0, help="the drone adapter's setpoint rate")
     p.add_argument("--detector", help="a YOLO ONNX model (default: the random YOLOv8n-sized stand-in)")
     p.add_argument("--detector-side", type=int, default=640, help="input side of the stand-in detector")
     p.add_argument("--threads", type=int, default=None, help="intra-op threads (default: the runtimes')")
@@ -233,12 +347,15 @@ def main(argv=None) -> int:
     log = lambda s: print(s, flush=True)  # noqa: E731
     import onnxruntime as ort
 
+    features = detect()
+    float_precision = "bf16" if features.native_bf16 else "fp32"
     machine = (
-        f"{cpu_name()}, {os.cpu_count()} logical CPUs; "
+        f"{cpu_name()} ({features.class_label}), {os.cpu_count()} logical CPUs; "
         f"torch {torch.__version__}, onnxruntime {ort.__version__}, threads {args.threads or 'default'}; "
         f"load average at start {os.getloadavg()[0]:.1f}"
     )
     log(f"machine: {machine}")
+    log(f"cpu: {features.describe()}")
     frame, box, cfg, pose = sample_frame(h, w)
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
@@ -247,25 +364,45 @@ def main(argv=None) -> int:
         else:
             det_path, gflops = stand_in_detector(workdir / "stand_in_yolo.onnx", args.detector_side)
             det_desc = f"random YOLOv8n-sized stand-in, {args.detector_side}x{args.detector_side}, {gflops:.2f} GFLOPs"
-        if args.backend == "onnx" and args.precision != "fp32":
+        if args.backend == ["onnx"] and args.precision == "bf16":
             p.error("--precision: an ONNX Runtime model runs in the precision it was exported in (fp32 here)")
-        det_backend = "openvino" if args.backend == "openvino" else "onnxruntime"
-        det_precision = args.precision if det_backend == "openvino" else "fp32"
-        detector = YoloDetector(det_path, threads=args.threads, backend=det_backend, precision=det_precision)
         log(f"frame {h}x{w}, pedestrian box {[round(v) for v in box]}; detector: {det_desc}")
         rows = []
-        for name in args.models:
-            row = bench_model(name, detector, args, workdir, frame, box, cfg, pose)
-            m = row["median_ms"]
-            log(
-                f"{name}: detector {m['detector']:.1f} ms, depth {m['depth']:.1f} ms, read-out "
-                f"{m['readout']:.3f} ms, control {m['control']:.3f} ms -> loop {m['loop']:.1f} ms "
-                f"({row['loop_hz']:.2f} Hz; depth alone {row['depth_hz']:.2f} Hz; loop/depth {row['loop_over_depth']:.2f})"
+        for backend in args.backend:
+            precision = "fp32" if backend == "onnx" else (
+                float_precision if args.precision == "auto" else args.precision
+            )  # fmt: skip
+            det_backend = "openvino" if backend == "openvino" else "onnxruntime"
+            det_precision = precision if det_backend == "openvino" else "fp32"
+            detector = YoloDetector(
+                det_path, threads=args.threads, backend=det_backend, precision=det_precision
             )
-            rows.append(row)
+            for name in args.models:
+                model = depth_model(name, backend, precision, args, workdir, frame.shape[:2])
+                row = bench_model(model, name, backend, precision, detector, args, frame, box, cfg, pose)
+                m = row["median_ms"]
+                log(
+                    f"{name} ({backend} {precision}): detector {m['detector']:.1f} ms, depth {m['depth']:.1f} ms, "
+                    f"read-out {m['readout']:.3f} ms, control {m['control']:.3f} ms -> loop {m['loop']:.1f} ms "
+                    f"({row['loop_hz']:.2f} Hz; depth alone {row['depth_hz']:.2f} Hz; loop/depth {row['loop_over_depth']:.2f})"
+                )
+                row["rates"] = []
+                if args.seconds > 0:
+                    for mode in DEPTH_RATES:
+                        r = loop_rates(model, detector, mode, args, frame, box, cfg)
+                        log(
+                            f"  --depth-rate {mode}: detector {r['detector_hz']:.2f} Hz, depth {r['depth_hz']:.2f} Hz, "
+                            f"control {r['control_hz']:.2f} Hz, setpoints {r['setpoint_hz']:.2f} Hz "
+                            f"(load average {os.getloadavg()[0]:.1f})"
+                        )
+                        row["rates"].append(r)
+                rows.append(row)
+    machine_end = f"load average at the end {os.getloadavg()[0]:.1f}"
+    log(machine_end)
     note = (
         f"{h}x{w} frames, medians of {args.runs} round-robin rounds after {args.warmup} warm-up; random-init "
-        f"weights; detector: {det_desc}; machine: {machine}."
+        f"weights; detector: {det_desc}; rate runs: {args.seconds:g} s each of a {args.fps:g} Hz stream, "
+        f"setpoints at {args.setpoint_hz:g} Hz; machine: {machine}; {machine_end}."
     )
     md = markdown(rows, note)
     print(md)
@@ -276,7 +413,8 @@ def main(argv=None) -> int:
             json.dumps(
                 {
                     "machine": machine,
-                    "cpu_features": detect().to_dict(),
+                    "load_average_end": os.getloadavg()[0],
+                    "cpu_features": features.to_dict(),
                     "size": [h, w],
                     "detector": det_desc,
                     "detector_gflops": gflops,

@@ -1,4 +1,5 @@
-"""bench/loop.py runs end to end at a tiny size (structure only; timings are never asserted)."""
+"""bench/loop.py runs end to end at a tiny size (structure only; timings are never asserted, rates
+only as far as they must hold on any machine)."""
 
 from __future__ import annotations
 
@@ -24,8 +25,9 @@ def _load():
 
 def test_loop_bench_times_every_stage(tmp_path):
     out, md = tmp_path / "loop.json", tmp_path / "loop.md"
-    argv = ["--models", "depthnet_b0", "--size", "64", "96", "--detector-side", "64"]
+    argv = ["--models", "depthnet_b0", "--size", "64", "96", "--detector-side", "64", "--backend", "onnx"]
     argv += ["--runs", "1", "--warmup", "0", "--threads", "1", "--json", str(out), "--out-md", str(md)]
+    argv += ["--seconds", "0"]
     assert _load().main(argv) == 0
     result = json.loads(out.read_text())
     (row,) = result["rows"]
@@ -35,6 +37,24 @@ def test_loop_bench_times_every_stage(tmp_path):
     assert row["loop_hz"] == pytest.approx(1e3 / row["median_ms"]["loop"])
     assert row["loop_over_depth"] == pytest.approx(row["median_ms"]["loop"] / row["median_ms"]["depth"])
     assert result["detector_gflops"] > 0 and "| depthnet_b0 (onnx fp32) |" in md.read_text()
+    assert row["rates"] == [] and "cpu_features" in result and "load average" in result["machine"]
+
+
+def test_loop_bench_reports_the_rates_of_both_depth_modes(tmp_path):
+    out, md = tmp_path / "loop.json", tmp_path / "loop.md"
+    argv = ["--models", "depthnet_b0", "--size", "64", "96", "--detector-side", "64", "--backend", "onnx"]
+    argv += ["--runs", "1", "--warmup", "0", "--threads", "1", "--json", str(out), "--out-md", str(md)]
+    argv += ["--seconds", "1", "--fps", "10", "--setpoint-hz", "10"]
+    assert _load().main(argv) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert [r["mode"] for r in row["rates"]] == ["every", "newest"]
+    for r in row["rates"]:
+        assert all(r[k] > 0 for k in ("detector_hz", "depth_hz", "control_hz", "setpoint_hz")), r
+        assert r["frames"] == 10 and r["control_modes"]["TRACK"] > 0  # the pedestrian's box is followed
+    every, newest = row["rates"]
+    assert every["depth_skipped"] is None and newest["depth_skipped"] >= 0
+    assert every["depth_hz"] == every["control_hz"]  # the sequential loop: one depth map a control step
+    assert "| depthnet_b0 (onnx fp32) | newest |" in md.read_text()
 
 
 def test_stand_in_detector_has_the_v8_layout_and_yolov8n_flops():
@@ -51,7 +71,8 @@ def test_loop_bench_runs_depth_and_detector_on_openvino(tmp_path):
     pytest.importorskip("openvino")
     out = tmp_path / "loop.json"
     argv = ["--models", "depthnet_b0", "--size", "64", "96", "--detector-side", "64", "--backend", "openvino"]
-    argv += ["--runs", "1", "--warmup", "0", "--threads", "1", "--json", str(out)]
+    argv += ["--runs", "1", "--warmup", "0", "--threads", "1", "--json", str(out), "--precision", "fp32"]
+    argv += ["--seconds", "0"]
     assert _load().main(argv) == 0
     (row,) = json.loads(out.read_text())["rows"]
     assert row["backend"] == "openvino" and row["precision"] == "fp32"
