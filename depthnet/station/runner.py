@@ -583,7 +583,10 @@ def run(
     With ``options.pipeline`` (default: on for newest-frame sources, `pipelined`) the stages
     run overlapped in threads (`depthnet.station.pipeline`), the detector beside the
     depth model; the lines are the same, in the same order. The summary gives each stage's
-    time per frame either way (``stage_ms``).
+    time per frame either way (``stage_ms``). With ``options.depth_rate`` "newest" (default for
+    newest-frame sources, `depth_rate`) the boxes, read-outs and controller run on every frame
+    and the depth model in its worker on the newest frame (module docstring); the rates of
+    both loops go into ``summary.live`` (`_rates`).
     """
     state = _start(model, source, options or RunnerOptions(), out, video, log)
     state.depth_rate = depth_rate(source, state.opts)
