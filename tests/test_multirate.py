@@ -211,17 +211,20 @@ def test_cli_depth_rate(tmp_path, capsys):
         cv2.imwrite(str(folder / f"{i}.png"), np.full((H, W, 3), 20 * i, np.uint8))
     base = ["--model", str(model), "--source", str(folder), "--log-every", "0"]
     out, summary = tmp_path / "out.jsonl", tmp_path / "summary.json"
-    assert (
-        main([*base, "--depth-rate", "newest", "--control", "--out", str(out), "--summary", str(summary)])
-        == 0
-    )
+    files = ["--out", str(out), "--summary", str(summary)]
+    # a folder played in real time: auto is newest
+    assert main([*base, "--realtime", "--fps", "10", "--control", *files]) == 0
     lines = [json.loads(t) for t in out.read_text().splitlines()]
     live = json.loads(summary.read_text())["live"]
-    assert len(lines) == 6 and all("depth_frame" in line and "control" in line for line in lines)
-    assert live["depth_rate"] == "newest" and live["control_steps"] == 6
+    assert live["depth_rate"] == "newest" and live["control_steps"] == len(lines) >= 3
+    assert all("depth_frame" in line and "control" in line for line in lines)
     assert all(live[k] > 0 for k in ("detector_hz", "depth_hz", "control_hz")) and live["setpoint_hz"] is None
-    assert main([*base, "--out", str(out), "--summary", str(summary)]) == 0
+    assert main([*base, "--control", *files]) == 0  # a folder read in order: every
     assert json.loads(summary.read_text())["live"]["depth_rate"] == "every"
+    assert main([*base, "--depth-rate", "newest", *files]) == 0  # asked for, also without a controller
+    live = json.loads(summary.read_text())["live"]
+    assert live["depth_rate"] == "newest" and live["control_hz"] is None
+    assert len(out.read_text().splitlines()) == 6
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
         main([*base, "--depth-rate", "sometimes"])

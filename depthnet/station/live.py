@@ -27,13 +27,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from statistics import median
 from typing import Any
 
 from depthnet.follow.controller import Command, TrackingController
 from depthnet.follow.types import Detection, Measurement
 from depthnet.station.sources import Frame
 
-__all__ = ["Tracking", "candidates", "detect", "finish", "latency_ms", "line_fields", "setpoint_hz"]
+__all__ = ["Tracking", "candidates", "detect", "finish", "latency_ms", "line_fields", "rates", "setpoint_hz"]
 
 REPORT_FIRST = 5  # detector errors logged one by one, then only counted
 
@@ -213,3 +214,44 @@ def setpoint_hz(tracking: Tracking | None) -> float | None:
     streamed = tracking.stream_end - tracking.created
     sent = tracking.flight.stats()["setpoints_sent"]
     return round(sent / streamed, 3) if streamed > 0 else None
+
+
+def rates(
+    tracking: Tracking | None,
+    *,
+    depth_rate: str,
+    loop_s: float,
+    frames: int,
+    depth_maps: int,
+    worker: Any = None,
+    ages_ms: Sequence[float] = (),
+    without_depth: int = 0,
+) -> dict[str, Any]:
+    """The loop's rates over the ``loop_s`` seconds it ran: ``detector_hz`` (the detector's runs,
+    else the ``frames`` read out), ``depth_hz`` (``depth_maps``), ``control_hz`` (controller
+    steps), ``setpoint_hz`` (`setpoint_hz`); with the multi-rate loop's ``worker``
+    (`depthnet.station.pipeline.NewestWorker`) its counters and the depth maps' ages."""
+
+    def hz(n: int | None) -> float | None:
+        return None if n is None or loop_s <= 0 else round(n / loop_s, 3)
+
+    detector = tracking is not None and tracking.detector is not None
+    controller = tracking is not None and tracking.controller is not None
+    out: dict[str, Any] = {
+        "depth_rate": depth_rate,
+        "loop_s": round(loop_s, 3),
+        "detector_hz": hz(len(tracking.detector_ms) if detector else frames),
+        "depth_hz": hz(depth_maps),
+        "control_hz": hz(sum(tracking.modes.values()) if controller else None),
+        "setpoint_hz": setpoint_hz(tracking),
+    }
+    if worker is not None:
+        out.update(
+            depth_frames_offered=worker.offered,
+            depth_frames_taken=worker.taken,
+            depth_skipped=worker.replaced,
+            lines_without_depth=without_depth,
+            depth_age_ms_p50=round(float(median(ages_ms)), 2) if ages_ms else None,
+            depth_age_ms_max=round(float(max(ages_ms)), 2) if ages_ms else None,
+        )
+    return out

@@ -34,6 +34,7 @@ reads its newest result without waiting.
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -41,7 +42,7 @@ from typing import Any
 
 from depthnet.station.sources import Frame
 
-__all__ = ["Handoff", "HandoffClosed", "NewestWorker", "Overlap", "run_stages"]
+__all__ = ["Handoff", "HandoffClosed", "NewestWorker", "Overlap", "run_newest", "run_stages"]
 
 POLL_S = 0.1  # waits wake up this often, so Ctrl-C and a stop are noticed
 JOIN_S = 5.0  # how long a stopped stage thread is waited for (a read blocked on a dead stream)
@@ -269,3 +270,36 @@ def run_stages(
         to_output.close()
         for t in threads:
             t.join(JOIN_S)
+
+
+def run_newest(
+    read: Callable[[], tuple[Frame | None, str | None]],
+    worker: NewestWorker,
+    detect: Callable[[Frame], None],
+    publish: Callable[[Frame, Any, float], None],
+    skip: Callable[[Frame], None],
+) -> str | None:
+    """The multi-rate loop in the calling thread until ``read`` ends; returns its end reason.
+
+    Per frame: ``worker.offer(frame)`` first (the depth worker starts on it if it is free),
+    ``detect(frame)`` (the frame's boxes), then ``publish(frame, worker.latest(), t0)`` with the
+    newest depth result there is (None before the first; ``t0``: when the loop took the frame).
+    Frames with ``image`` None go to ``skip``. The worker is closed at the end, and an error of
+    its last item is raised here.
+    """
+    try:
+        while True:
+            frame, end_reason = read()
+            if frame is None:
+                break
+            if frame.image is None:
+                skip(frame)
+                continue
+            t0 = time.perf_counter()
+            worker.offer(frame)
+            detect(frame)
+            publish(frame, worker.latest(), t0)
+    finally:
+        worker.close()
+    worker.latest()
+    return end_reason

@@ -28,23 +28,14 @@ latency_ms runs from the frame's capture to its publication; the live loop's fie
 (``queue_ms``, ``file``, ``detect_ms``, ``control``) come from `depthnet.station.live`
 (docs/tracking.md).
 
-**Depth rate** (``RunnerOptions.depth_rate``, ``--depth-rate``): ``every`` computes the depth map
-of every frame the loop takes before its line is written (one line a depth map, as above;
-sequential or overlapped by ``pipeline``). ``newest`` is the multi-rate loop: the boxes (the
-detector, the boxes file or stream, the source's own), the read-outs and the controller run on
-every frame in the calling thread, and the depth model runs in a worker thread
-(`depthnet.station.pipeline.NewestWorker`) on the newest frame it can take; frames it had no
-time for are counted (``depth_skipped``). Each frame's boxes are read out on the newest depth
-map there is, in the same image coordinates: the depth map is the model's output at the size of
-the frame it was computed on, and the box of the current frame is laid on it pixel for pixel, as
-if the camera had not moved since that frame (the bearing comes from the current box, so the
-yaw follows every detector frame; the distance is as old as the depth map). The line then also
-has ``depth_frame`` (the index of the frame the depth map was computed on, null before the
-first) and ``depth_age_ms`` (capture of the current frame minus capture of that frame). Before
-the first depth map the boxes have a bearing and no distance (``distance_note`` "no depth map
-yet"). ``None`` (``auto``): ``newest`` for newest-frame sources (a camera, a live stream,
-``--realtime``) unless ``pipeline`` is False, ``every`` for in-order ones (files, folders,
-synthetic: their lines stay reproducible).
+**Depth rate** (``RunnerOptions.depth_rate``, ``--depth-rate``, docs/tracking.md): ``every``
+computes the depth map of every frame the loop takes before its line is written (as above).
+``newest`` is the multi-rate loop: the boxes, the read-outs and the controller run on every
+frame, the depth model in a worker thread (`depthnet.station.pipeline.NewestWorker`) on the
+newest frame it can take (skipped frames counted); each box is read out on the newest depth map
+in the same image coordinates (`_publish_newest`), and the line gets ``depth_frame`` and
+``depth_age_ms``. Default (None, ``auto``): ``newest`` for newest-frame sources unless
+``pipeline`` is False, ``every`` for in-order ones (their lines stay reproducible).
 Full description: docs/deployment.md.
 """
 
@@ -71,7 +62,7 @@ from depthnet.follow.types import Measurement
 from depthnet.scale import recover_scale, scale_consistency
 from depthnet.station import live
 from depthnet.station.boxes import BoxIndex
-from depthnet.station.pipeline import NewestWorker, Overlap, run_stages
+from depthnet.station.pipeline import NewestWorker, Overlap, run_newest, run_stages
 from depthnet.station.sources import Frame, FrameSource, NewestFrameSource
 from depthnet.station.summary import Summary
 from depthnet.station.video import VideoSink
@@ -105,14 +96,9 @@ class RunnerOptions:
         if self.readout not in BOX_METHODS:
             raise ValueError(f"readout must be one of {BOX_METHODS}, got {self.readout!r}")
         if self.depth_rate is not None and self.depth_rate not in DEPTH_RATES:
-            raise ValueError(
-                f"--depth-rate: must be one of auto, {', '.join(DEPTH_RATES)}, got {self.depth_rate!r}"
-            )
+            raise ValueError(f"--depth-rate: must be one of auto, every, newest, got {self.depth_rate!r}")
         if self.depth_rate == "newest" and self.pipeline is False:
-            raise ValueError(
-                "--depth-rate newest runs the depth model in its own thread beside the loop: "
-                "it cannot run with --pipeline off (use --depth-rate every, or leave --pipeline auto)"
-            )
+            raise ValueError("--depth-rate newest runs the depth in its own thread: not with --pipeline off")
 
 
 @dataclass
@@ -122,7 +108,6 @@ class DepthMap:
     frame: Frame
     depth: np.ndarray  # raw depth, metres, the size of ``frame.image``
     scale: float | None  # ground-plane scale of this map (``camera_height``), rounded
-    done: float  # perf_counter() when it was ready
 
 
 @dataclass
@@ -465,28 +450,24 @@ def _depth_map(run: _Run, frame: Frame) -> DepthMap | None:
     run.timed("infer", t)
     if depth is None:
         return None
-    scale = _scale(run, frame, depth, frame_camera(frame, depth.shape[1], run.opts))
-    return DepthMap(frame, depth, scale, time.perf_counter())
-
-
-def _age_ms(frame: Frame, older: Frame) -> float:
-    """How much older ``older`` is than ``frame``: their capture times, else their timestamps."""
-    if frame.capture_time is not None and older.capture_time is not None:
-        return 1000.0 * (frame.capture_time - older.capture_time)
-    return 1000.0 * (frame.timestamp - older.timestamp)
+    return DepthMap(frame, depth, _scale(run, frame, depth, frame_camera(frame, depth.shape[1], run.opts)))
 
 
 def _publish_newest(
     run: _Run, frame: Frame, dmap: DepthMap | None, t0: float, boxes, tracking: live.Tracking | None
 ) -> None:
     """The multi-rate loop's output for one frame: its boxes read out on the newest depth map
-    ``dmap`` (same image coordinates: the module docstring), the controller, the JSON line."""
+    ``dmap``, the controller, the JSON line. A box maps onto an older depth map in the same
+    image coordinates: the map has the size of the frame it was computed on and the box is laid
+    on it pixel for pixel, as if the camera had not moved since (the bearing is the current box's,
+    the distance as old as the map: ``depth_age_ms``, capture to capture)."""
     t = time.perf_counter()
     if dmap is not None:
-        depth = dmap.depth
-        age = round(max(0.0, _age_ms(frame, dmap.frame)), 2)
-        run.depth_ages_ms.append(age)
-        depth_fields = {"depth_frame": dmap.frame.index, "depth_age_ms": age}
+        depth, old = dmap.depth, dmap.frame
+        both = frame.capture_time is not None and old.capture_time is not None
+        age = (frame.capture_time - old.capture_time) if both else (frame.timestamp - old.timestamp)
+        run.depth_ages_ms.append(round(max(0.0, 1000.0 * age), 2))
+        depth_fields = {"depth_frame": old.index, "depth_age_ms": run.depth_ages_ms[-1]}
     else:  # nothing to read yet: the boxes keep their bearing, their distance says why it is missing
         depth = np.full(frame.image.shape[:2], np.nan, np.float32)
         run.no_depth_yet += 1
@@ -499,8 +480,7 @@ def _publish_newest(
             if r.get("distance_note") == NOTE_NO_DEPTH:
                 r["distance_note"] = NOTE_NO_DEPTH_YET
     extra = {**depth_fields, **live.line_fields(tracking, frame, meas, t0, dmap and dmap.depth, camera)}
-    scale = dmap.scale if dmap is not None else None
-    _write(run, frame, depth, records, scale, live.latency_ms(frame, t0), extra)
+    _write(run, frame, depth, records, dmap and dmap.scale, live.latency_ms(frame, t0), extra)
     run.timed("output", t)
 
 
@@ -520,27 +500,21 @@ def _sequential(run: _Run, frames, source: FrameSource, boxes, tracking) -> str 
 def _newest(run: _Run, frames, source: FrameSource, boxes, tracking) -> str | None:
     """The multi-rate loop (module docstring): boxes, read-outs and controller on every frame
     here, the depth model in its worker on the newest frame it can take."""
-    worker = NewestWorker(lambda frame: _depth_map(run, frame), name="gs-depth")
-    run.depth_worker = worker
-    try:
-        while True:
-            frame, end_reason = _read(frames, source, run)
-            if frame is None:
-                break
-            if frame.image is None:
-                _skip(run, frame)
-                continue
-            t0 = time.perf_counter()
-            worker.offer(frame)  # first: the worker starts on this frame if it is free
-            if tracking is not None and tracking.detector is not None:
-                t = time.perf_counter()
-                live.detect(tracking, frame, run.say)
-                run.timed("detect", t)
-            _publish_newest(run, frame, worker.latest(), t0, boxes, tracking)
-    finally:
-        worker.close()
-    worker.latest()  # an error of the worker's last frame still stops the run
-    return end_reason
+
+    def detect(frame: Frame) -> None:
+        if tracking is not None and tracking.detector is not None:
+            t = time.perf_counter()
+            live.detect(tracking, frame, run.say)
+            run.timed("detect", t)
+
+    run.depth_worker = NewestWorker(lambda frame: _depth_map(run, frame), name="gs-depth")
+    return run_newest(
+        lambda: _read(frames, source, run),
+        run.depth_worker,
+        detect,
+        lambda frame, dmap, t0: _publish_newest(run, frame, dmap, t0, boxes, tracking),
+        lambda frame: _skip(run, frame),
+    )
 
 
 def _overlapped(run: _Run, frames, source: FrameSource, boxes, tracking) -> str | None:
@@ -586,7 +560,7 @@ def run(
     time per frame either way (``stage_ms``). With ``options.depth_rate`` "newest" (default for
     newest-frame sources, `depth_rate`) the boxes, read-outs and controller run on every frame
     and the depth model in its worker on the newest frame (module docstring); the rates of
-    both loops go into ``summary.live`` (`_rates`).
+    both loops go into ``summary.live`` (`depthnet.station.live.rates`).
     """
     state = _start(model, source, options or RunnerOptions(), out, video, log)
     state.depth_rate = depth_rate(source, state.opts)
@@ -608,43 +582,18 @@ def run(
             state.sink.close()
     live.finish(tracking, source, boxes, state.summary, state.skips)
     summary = _finish(state, end_reason or source.end_reason)
-    if (
-        tracking is not None or state.depth_rate == "newest"
-    ):  # a plain depth run: its publication rate says it
-        summary.live.update(_rates(state, tracking))
-    return summary
-
-
-def _rates(run: _Run, tracking: live.Tracking | None) -> dict[str, Any]:
-    """The loop's rates over the time it ran (``loop_s``), and the multi-rate loop's counters:
-    ``detector_hz`` (frames whose boxes were produced: the detector's runs, else the frames read
-    out), ``depth_hz`` (depth maps), ``control_hz`` (controller steps), ``setpoint_hz`` (setpoints
-    the drone adapter sent, over the time it streamed)."""
-    loop_s = run.loop_s or 0.0
-
-    def hz(n: int | None) -> float | None:
-        return None if n is None or loop_s <= 0 else round(n / loop_s, 3)
-
-    detector = tracking is not None and tracking.detector is not None
-    out: dict[str, Any] = {
-        "depth_rate": run.depth_rate,
-        "loop_s": round(loop_s, 3),
-        "detector_hz": hz(len(tracking.detector_ms) if detector else run.summary.frames_processed),
-        "depth_hz": hz(run.inferred),
-        "control_hz": hz(
-            sum(tracking.modes.values()) if tracking is not None and tracking.controller else None
-        ),
-        "setpoint_hz": live.setpoint_hz(tracking),
-    }
-    worker = run.depth_worker
-    if worker is not None:
-        ages = run.depth_ages_ms
-        out.update(
-            depth_frames_offered=worker.offered,
-            depth_frames_taken=worker.taken,
-            depth_skipped=worker.replaced,
-            lines_without_depth=run.no_depth_yet,
-            depth_age_ms_p50=round(float(np.median(ages)), 2) if ages else None,
-            depth_age_ms_max=round(float(max(ages)), 2) if ages else None,
+    # the rates of a live run (a plain depth run has its publication rate)
+    if tracking is not None or state.depth_rate == "newest":
+        summary.live.update(
+            live.rates(
+                tracking,
+                depth_rate=state.depth_rate,
+                loop_s=state.loop_s or 0.0,
+                frames=summary.frames_processed,
+                depth_maps=state.inferred,
+                worker=state.depth_worker,
+                ages_ms=state.depth_ages_ms,
+                without_depth=state.no_depth_yet,
+            )
         )
-    return out
+    return summary
