@@ -274,6 +274,7 @@ def loop_rates(model, detector, mode: str, args, frame, box, cfg) -> dict:
         "depth_skipped": live.get("depth_skipped"),  # frames the depth worker had no time for
         "depth_age_ms_p50": live.get("depth_age_ms_p50"),
         "control_modes": live.get("control_modes"),
+        "interventions": summary.interventions,  # the supervisor's, e.g. frame_timeout_hold on a slow loop
         "loop_s": live["loop_s"],
     }
 
@@ -392,8 +393,8 @@ def main(argv=None) -> int:
                         r = loop_rates(model, detector, mode, args, frame, box, cfg)
                         log(
                             f"  --depth-rate {mode}: detector {r['detector_hz']:.2f} Hz, depth {r['depth_hz']:.2f} Hz, "
-                            f"control {r['control_hz']:.2f} Hz, setpoints {r['setpoint_hz']:.2f} Hz "
-                            f"(load average {os.getloadavg()[0]:.1f})"
+                            f"control {r['control_hz']:.2f} Hz, setpoints {r['setpoint_hz']:.2f} Hz; "
+                            f"interventions {r['interventions']} (load average {os.getloadavg()[0]:.1f})"
                         )
                         row["rates"].append(r)
                 rows.append(row)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from io import StringIO
 from pathlib import Path
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 
 from depthnet.drone.base import open_drone
+from depthnet.errors import ModelInputError
 from depthnet.follow.controller import ControllerConfig, TrackingController
 from depthnet.follow.safety import SafetyConfig
 from depthnet.follow.types import Detection
@@ -165,6 +167,27 @@ def test_every_is_the_default_for_in_order_sources_and_keeps_the_lines(tmp_path)
         RunnerOptions(depth_rate="sometimes")
     with pytest.raises(ValueError, match="--pipeline off"):
         RunnerOptions(depth_rate="newest", pipeline=False)
+
+
+def test_a_model_that_never_works_stops_the_multirate_loop():
+    class Broken(SlowModel):
+        def predict(self, image):
+            time.sleep(0.01)
+            raise RuntimeError("no kernel")
+
+    with pytest.raises(ModelInputError, match="inference failed on the first 3 frames"):
+        run(
+            Broken(0.0),
+            NewestFrameSource(Frames(200, 50.0), pace=True),
+            options=RunnerOptions(log_every=0, depth_rate="newest"),
+            out=StringIO(),
+            log=StringIO(),
+            tracking=body_tracking(),
+        )
+    deadline = time.perf_counter() + 5.0
+    while any(t.name == "gs-depth" for t in threading.enumerate()) and time.perf_counter() < deadline:
+        time.sleep(0.05)
+    assert not any(t.name == "gs-depth" for t in threading.enumerate())
 
 
 def test_worker_takes_the_newest_item_and_counts_the_skipped():
