@@ -34,13 +34,24 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from statistics import median
 from typing import Any
 
 from depthnet.follow.controller import Command, TrackingController
 from depthnet.follow.types import Detection, Measurement
 from depthnet.station.sources import Frame
 
-__all__ = ["Tracking", "candidates", "detect", "finish", "latency_ms", "line_fields", "track"]
+__all__ = [
+    "Tracking",
+    "candidates",
+    "detect",
+    "finish",
+    "latency_ms",
+    "line_fields",
+    "rates",
+    "setpoint_hz",
+    "track",
+]
 
 REPORT_FIRST = 5  # detector errors logged one by one, then only counted
 
@@ -75,6 +86,8 @@ class Tracking:
     modes: dict[str, int] = field(default_factory=dict)
     commands_failed: int = 0
     last: Command | None = None
+    created: float = field(default_factory=time.perf_counter)  # the flight streams from about here ...
+    stream_end: float | None = None  # ... to here (`finish`, before the on-exit action)
 
     def __post_init__(self) -> None:
         map_pose = self.flight is not None and self.flight.frame == "map"
@@ -294,6 +307,7 @@ def finish(tracking: Tracking | None, source: Any, boxes: Any, summary: Any, ski
     if callable(box_stats):
         live.update(box_stats())
     if tracking is not None and tracking.flight is not None:
+        tracking.stream_end = time.perf_counter()
         tracking.flight.finish("end of run")  # the on-exit action, before its outcome is summarised
         stats = tracking.flight.stats()
         summary.interventions = stats["interventions"]
@@ -304,3 +318,54 @@ def finish(tracking: Tracking | None, source: Any, boxes: Any, summary: Any, ski
     if tracking is not None:
         live.update(tracking.stats())
     summary.live = live
+
+
+def setpoint_hz(tracking: Tracking | None) -> float | None:
+    """Setpoints the drone adapter sent a second, from the flight's start to the run's end (its
+    own thread's rate, ``--setpoint-hz``, whatever the frame rate); None without a drone."""
+    if tracking is None or tracking.flight is None or tracking.stream_end is None:
+        return None
+    streamed = tracking.stream_end - tracking.created
+    sent = tracking.flight.stats()["setpoints_sent"]
+    return round(sent / streamed, 3) if streamed > 0 else None
+
+
+def rates(
+    tracking: Tracking | None,
+    *,
+    depth_rate: str,
+    loop_s: float,
+    frames: int,
+    depth_maps: int,
+    worker: Any = None,
+    ages_ms: Sequence[float] = (),
+    without_depth: int = 0,
+) -> dict[str, Any]:
+    """The loop's rates over the ``loop_s`` seconds it ran: ``detector_hz`` (the detector's runs,
+    else the ``frames`` read out), ``depth_hz`` (``depth_maps``), ``control_hz`` (controller
+    steps), ``setpoint_hz`` (`setpoint_hz`); with the multi-rate loop's ``worker``
+    (`depthnet.station.pipeline.NewestWorker`) its counters and the depth maps' ages."""
+
+    def hz(n: int | None) -> float | None:
+        return None if n is None or loop_s <= 0 else round(n / loop_s, 3)
+
+    detector = tracking is not None and tracking.detector is not None
+    controller = tracking is not None and tracking.controller is not None
+    out: dict[str, Any] = {
+        "depth_rate": depth_rate,
+        "loop_s": round(loop_s, 3),
+        "detector_hz": hz(len(tracking.detector_ms) if detector else frames),
+        "depth_hz": hz(depth_maps),
+        "control_hz": hz(sum(tracking.modes.values()) if controller else None),
+        "setpoint_hz": setpoint_hz(tracking),
+    }
+    if worker is not None:
+        out.update(
+            depth_frames_offered=worker.offered,
+            depth_frames_taken=worker.taken,
+            depth_skipped=worker.replaced,
+            lines_without_depth=without_depth,
+            depth_age_ms_p50=round(float(median(ages_ms)), 2) if ages_ms else None,
+            depth_age_ms_max=round(float(max(ages_ms)), 2) if ages_ms else None,
+        )
+    return out

@@ -28,6 +28,15 @@ the same read-out on the rendered ground-truth depth.
 latency_ms runs from the frame's capture to its publication; the live loop's fields
 (``queue_ms``, ``file``, ``detect_ms``, ``control``) come from `depthnet.station.live`
 (docs/tracking.md).
+
+**Depth rate** (``RunnerOptions.depth_rate``, ``--depth-rate``, docs/tracking.md): ``every``
+computes the depth map of every frame the loop takes before its line is written (as above).
+``newest`` is the multi-rate loop: the boxes, the read-outs and the controller run on every
+frame, the depth model in a worker thread (`depthnet.station.pipeline.NewestWorker`) on the
+newest frame it can take (skipped frames counted); each box is read out on the newest depth map
+in the same image coordinates (`_publish_newest`), and the line gets ``depth_frame`` and
+``depth_age_ms``. Default (None, ``auto``): ``newest`` for newest-frame sources unless
+``pipeline`` is False, ``every`` for in-order ones (their lines stay reproducible).
 Full description: docs/deployment.md.
 """
 
@@ -48,18 +57,20 @@ import numpy as np
 from depthnet.camera import PAPER_FOCAL, PAPER_WIDTH, pinhole, scaled_focal
 from depthnet.distance import BOX_METHODS, box_distance
 from depthnet.errors import ModelInputError, OutputWriteError
-from depthnet.follow.correction import inverted_correction_warning, resolve_correction
+from depthnet.follow.correction import NOTE_NO_DEPTH, inverted_correction_warning, resolve_correction
 from depthnet.follow.measure import measure_boxes
 from depthnet.follow.types import Measurement
 from depthnet.scale import recover_scale, scale_consistency
 from depthnet.station import live
 from depthnet.station.boxes import BoxIndex
-from depthnet.station.pipeline import Overlap, run_stages
+from depthnet.station.pipeline import NewestWorker, Overlap, run_newest, run_stages
 from depthnet.station.sources import Frame, FrameSource, NewestFrameSource
 from depthnet.station.summary import Summary
 from depthnet.station.video import VideoSink
 
 FATAL_AFTER_FAILURES = 3  # inference errors on the first frames, with no success: a configuration error
+DEPTH_RATES = ("every", "newest")  # --depth-rate (plus auto: None)
+NOTE_NO_DEPTH_YET = "no depth map yet"
 
 
 @dataclass
@@ -78,10 +89,26 @@ class RunnerOptions:
     # overlap reading, inference and output in threads (`depthnet.station.pipeline`);
     # None: on for newest-frame sources (a camera, a live stream, --realtime), off for in-order ones
     pipeline: bool | None = None
+    # "every": depth on every frame; "newest": the multi-rate loop (module docstring);
+    # None: newest for newest-frame sources unless pipeline is False, every for in-order ones
+    depth_rate: str | None = None
 
     def __post_init__(self) -> None:
         if self.readout not in BOX_METHODS:
             raise ValueError(f"readout must be one of {BOX_METHODS}, got {self.readout!r}")
+        if self.depth_rate is not None and self.depth_rate not in DEPTH_RATES:
+            raise ValueError(f"--depth-rate: must be one of auto, every, newest, got {self.depth_rate!r}")
+        if self.depth_rate == "newest" and self.pipeline is False:
+            raise ValueError("--depth-rate newest runs the depth in its own thread: not with --pipeline off")
+
+
+@dataclass
+class DepthMap:
+    """A depth map of the multi-rate loop and the frame it was computed on."""
+
+    frame: Frame
+    depth: np.ndarray  # raw depth, metres, the size of ``frame.image``
+    scale: float | None  # ground-plane scale of this map (``camera_height``), rounded
 
 
 @dataclass
@@ -110,7 +137,12 @@ class _Run:
     skips: Counter[str] = field(default_factory=Counter)
     failures_in_a_row: int = 0
     inferred: int = 0  # depth maps computed (the output stage may not have written them yet)
+    depth_ages_ms: list[float] = field(default_factory=list)  # multi-rate loop: each line's depth age
+    no_depth_yet: int = 0  # multi-rate loop: lines written before the first depth map
+    loop_s: float | None = None  # seconds the loop ran (start to the source's end)
     stage_ms: dict[str, list[float]] = field(default_factory=dict)  # stage -> per-frame times
+    depth_rate: str = "every"  # the loop that runs (`depth_rate`)
+    depth_worker: NewestWorker | None = None  # the multi-rate loop's depth worker
     lock: threading.Lock = field(default_factory=threading.Lock)  # the stages' shared counters and log
 
     def say(self, frame: Frame, text: str) -> None:
@@ -363,6 +395,14 @@ def _finish(run: _Run, end_reason: str) -> Summary:
 
 
 # ----------------------------------------------------------------------------- the loop
+def depth_rate(source: FrameSource, opts: RunnerOptions) -> str:
+    """``opts.depth_rate``, else ``newest`` for newest-frame sources (a camera, a live stream,
+    ``--realtime``) unless the pipeline is switched off, ``every`` for in-order ones."""
+    if opts.depth_rate is not None:
+        return opts.depth_rate
+    return "newest" if isinstance(source, NewestFrameSource) and opts.pipeline is not False else "every"
+
+
 def pipelined(source: FrameSource, opts: RunnerOptions) -> bool:
     """Whether the loop runs overlapped: ``opts.pipeline``, else on for newest-frame sources
     (a camera, a live stream, ``--realtime``: a stream the model may not keep up with) and off
@@ -410,6 +450,47 @@ def _publish(run: _Run, frame: Frame, depth, t0: float, boxes, tracking: live.Tr
     run.timed("output", t)
 
 
+def _depth_map(run: _Run, frame: Frame) -> DepthMap | None:
+    """The multi-rate loop's worker step: the frame's depth map and its scale (None: failed)."""
+    t = time.perf_counter()
+    depth = _infer(run, frame)
+    run.timed("infer", t)
+    if depth is None:
+        return None
+    return DepthMap(frame, depth, _scale(run, frame, depth, frame_camera(frame, depth.shape[1], run.opts)))
+
+
+def _publish_newest(
+    run: _Run, frame: Frame, dmap: DepthMap | None, t0: float, boxes, tracking: live.Tracking | None
+) -> None:
+    """The multi-rate loop's output for one frame: its boxes read out on the newest depth map
+    ``dmap``, the controller, the JSON line. A box maps onto an older depth map in the same
+    image coordinates: the map has the size of the frame it was computed on and the box is laid
+    on it pixel for pixel, as if the camera had not moved since (the bearing is the current box's,
+    the distance as old as the map: ``depth_age_ms``, capture to capture)."""
+    t = time.perf_counter()
+    if dmap is not None:
+        depth, old = dmap.depth, dmap.frame
+        both = frame.capture_time is not None and old.capture_time is not None
+        age = (frame.capture_time - old.capture_time) if both else (frame.timestamp - old.timestamp)
+        run.depth_ages_ms.append(round(max(0.0, 1000.0 * age), 2))
+        depth_fields = {"depth_frame": old.index, "depth_age_ms": run.depth_ages_ms[-1]}
+    else:  # nothing to read yet: the boxes keep their bearing, their distance says why it is missing
+        depth = np.full(frame.image.shape[:2], np.nan, np.float32)
+        run.no_depth_yet += 1
+        depth_fields = {"depth_frame": None, "depth_age_ms": None}
+    camera = frame_camera(frame, depth.shape[1], run.opts)
+    meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction)
+    if dmap is None:
+        meas = [m._replace(note=NOTE_NO_DEPTH_YET) if m.note == NOTE_NO_DEPTH else m for m in meas]
+        for r in records:
+            if r.get("distance_note") == NOTE_NO_DEPTH:
+                r["distance_note"] = NOTE_NO_DEPTH_YET
+    extra = {**depth_fields, **live.line_fields(tracking, frame, meas, t0, dmap and dmap.depth, camera)}
+    _write(run, frame, depth, records, dmap and dmap.scale, live.latency_ms(frame, t0), extra)
+    run.timed("output", t)
+
+
 def _sequential(run: _Run, frames, source: FrameSource, boxes, tracking) -> str | None:
     while True:
         frame, end_reason = _read(frames, source, run)
@@ -421,6 +502,26 @@ def _sequential(run: _Run, frames, source: FrameSource, boxes, tracking) -> str 
         result = _depth(run, frame, tracking, None)
         if result is not None:
             _publish(run, frame, *result, boxes, tracking)
+
+
+def _newest(run: _Run, frames, source: FrameSource, boxes, tracking) -> str | None:
+    """The multi-rate loop (module docstring): boxes, read-outs and controller on every frame
+    here, the depth model in its worker on the newest frame it can take."""
+
+    def detect(frame: Frame) -> None:
+        if tracking is not None and tracking.detector is not None:
+            t = time.perf_counter()
+            live.detect(tracking, frame, run.say)
+            run.timed("detect", t)
+
+    run.depth_worker = NewestWorker(lambda frame: _depth_map(run, frame), name="gs-depth")
+    return run_newest(
+        lambda: _read(frames, source, run),
+        run.depth_worker,
+        detect,
+        lambda frame, dmap, t0: _publish_newest(run, frame, dmap, t0, boxes, tracking),
+        lambda frame: _skip(run, frame),
+    )
 
 
 def _overlapped(run: _Run, frames, source: FrameSource, boxes, tracking) -> str | None:
@@ -463,11 +564,18 @@ def run(
     With ``options.pipeline`` (default: on for newest-frame sources, `pipelined`) the stages
     run overlapped in threads (`depthnet.station.pipeline`), the detector beside the
     depth model; the lines are the same, in the same order. The summary gives each stage's
-    time per frame either way (``stage_ms``).
+    time per frame either way (``stage_ms``). With ``options.depth_rate`` "newest" (default for
+    newest-frame sources, `depth_rate`) the boxes, read-outs and controller run on every frame
+    and the depth model in its worker on the newest frame (module docstring); the rates of
+    both loops go into ``summary.live`` (`depthnet.station.live.rates`).
     """
     state = _start(model, source, options or RunnerOptions(), out, video, log)
-    state.summary.pipeline = pipelined(source, state.opts)
-    loop = _overlapped if state.summary.pipeline else _sequential
+    state.depth_rate = depth_rate(source, state.opts)
+    if state.depth_rate == "newest":
+        state.summary.pipeline, loop = True, _newest  # the depth runs beside the loop
+    else:
+        state.summary.pipeline = pipelined(source, state.opts)
+        loop = _overlapped if state.summary.pipeline else _sequential
     end_reason = None
     frames = iter(source)
     try:
@@ -475,8 +583,24 @@ def run(
     except KeyboardInterrupt:
         end_reason = "interrupted"
     finally:
+        state.loop_s = time.perf_counter() - state.start
         source.close()
         if state.sink is not None:
             state.sink.close()
     live.finish(tracking, source, boxes, state.summary, state.skips)
-    return _finish(state, end_reason or source.end_reason)
+    summary = _finish(state, end_reason or source.end_reason)
+    # the rates of a live run (a plain depth run has its publication rate)
+    if tracking is not None or state.depth_rate == "newest":
+        summary.live.update(
+            live.rates(
+                tracking,
+                depth_rate=state.depth_rate,
+                loop_s=state.loop_s or 0.0,
+                frames=summary.frames_processed,
+                depth_maps=state.inferred,
+                worker=state.depth_worker,
+                ages_ms=state.depth_ages_ms,
+                without_depth=state.no_depth_yet,
+            )
+        )
+    return summary
