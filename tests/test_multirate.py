@@ -255,3 +255,24 @@ def test_cli_depth_rate(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main([*base, "--depth-rate", "newest", "--pipeline", "off"])
     assert e.value.code == 2 and "--pipeline off" in capsys.readouterr().err
+
+
+def test_newest_loop_runs_the_tracker_on_every_frame():
+    """The multi-rate loop's boxes get their track ids as the sequential loop's do: one person,
+    one confirmed track, followed from acquisition."""
+    from depthnet.follow.tracker import ByteTracker, TrackerConfig
+
+    out = StringIO()
+    tracking = body_tracking(tracker=ByteTracker(TrackerConfig()))
+    summary = run(
+        SlowModel(0.05),
+        NewestFrameSource(Frames(20, 20.0), pace=True),
+        options=RunnerOptions(log_every=0, depth_rate="newest"),
+        out=out,
+        tracking=tracking,
+    )
+    lines = lines_of(out)
+    assert summary.live["depth_rate"] == "newest" and len(lines) >= 10
+    ids = {box.get("track_id") for line in lines[3:] for box in line["boxes"]}
+    assert len(ids) == 1 and None not in ids  # confirmed after its first frames, never renumbered
+    assert summary.live["identity_switches"] == 0

@@ -180,3 +180,22 @@ def test_tracker_cost_per_frame():
     ms = 1e3 * (time.perf_counter() - t0) / n
     print(f"\ntracker: {ms:.3f} ms per frame (4 boxes, {len(tracker.tracks)} tracks kept)")
     assert ms > 0
+
+
+def test_a_dark_box_has_no_colour_descriptor_and_does_not_break_its_track():
+    """A black torso has no chromaticity: no descriptor (not a "black" one that no lit frame of
+    the same person matches), so the track survives the light coming up."""
+    from depthnet.follow.tracker import ByteTracker, TrackerConfig, appearance
+
+    box = (30.0, 10.0, 60.0, 60.0)
+    dark = np.zeros((64, 96, 3), np.uint8)
+    assert appearance(dark, box) is None
+    assert appearance(np.full((64, 96, 3), 90, np.uint8), box) is not None
+    tracker = ByteTracker(TrackerConfig())
+    ids = []
+    for i in range(8):
+        image = np.full((64, 96, 3), min(255, 40 * i), np.uint8)  # black, then brighter grey
+        shifted = (box[0] + i, box[1], box[2] + i, box[3])
+        (d,) = tracker.update([Detection(shifted, "person", 0.9)], image=image)
+        ids.append(d.track_id)
+    assert ids[1:] == [ids[1]] * 7 and ids[1] is not None

@@ -270,9 +270,13 @@ class Track:
         self.feature = feature if self.feature is None else (1 - weight) * self.feature + weight * feature
 
 
+DARK_SUM = 24.0  # R + G + B below which (8-bit) a pixel's chromaticity is left out
+
+
 def appearance(image: np.ndarray, box: Sequence[float], bins: int = 8) -> np.ndarray | None:
     """The colour descriptor of a box (module docstring): a normalised ``bins`` x ``bins``
-    chromaticity histogram of its torso region; None when the region has no pixel in the image."""
+    chromaticity histogram of its torso region's lit pixels; None when the region has no pixel in
+    the image or under a tenth of it is brighter than ``DARK_SUM``."""
     h, w = image.shape[:2]
     x1, y1, x2, y2 = (float(v) for v in box)
     bw, bh = x2 - x1, y2 - y1
@@ -281,7 +285,13 @@ def appearance(image: np.ndarray, box: Sequence[float], bins: int = 8) -> np.nda
     if c1 <= c0 or r1 <= r0:
         return None
     patch = image[r0:r1, c0:c1, :3].reshape(-1, 3).astype(np.float64)
-    total = patch.sum(1) + 1e-6
+    total = patch.sum(1)
+    # a pixel darker than DARK_SUM has no chromaticity to speak of (noise over black: r = g = 0);
+    # a box of (nearly) only such pixels has no colour descriptor rather than a "black" one
+    lit = total >= DARK_SUM
+    if lit.sum() < max(1, 0.1 * len(total)):
+        return None
+    patch, total = patch[lit], total[lit]
     a = np.minimum((patch[:, 0] / total * bins).astype(np.intp), bins - 1)
     b = np.minimum((patch[:, 1] / total * bins).astype(np.intp), bins - 1)
     hist = np.bincount(a * bins + b, minlength=bins * bins).astype(np.float64)

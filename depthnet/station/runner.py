@@ -29,15 +29,11 @@ latency_ms runs from the frame's capture to its publication; the live loop's fie
 (``queue_ms``, ``file``, ``detect_ms``, ``control``) come from `depthnet.station.live`
 (docs/tracking.md).
 
-**Depth rate** (``RunnerOptions.depth_rate``, ``--depth-rate``, docs/tracking.md): ``every``
-computes the depth map of every frame the loop takes before its line is written (as above).
-``newest`` is the multi-rate loop: the boxes, the read-outs and the controller run on every
-frame, the depth model in a worker thread (`depthnet.station.pipeline.NewestWorker`) on the
-newest frame it can take (skipped frames counted); each box is read out on the newest depth map
-in the same image coordinates (`_publish_newest`), and the line gets ``depth_frame`` and
-``depth_age_ms``. Default (None, ``auto``): ``newest`` for newest-frame sources unless
-``pipeline`` is False, ``every`` for in-order ones (their lines stay reproducible).
-Full description: docs/deployment.md.
+**Depth rate** (``--depth-rate``, docs/tracking.md): ``every`` computes the depth map of every
+frame before its line is written; ``newest`` runs boxes, read-outs and controller on every frame
+and the depth model in a worker (`depthnet.station.pipeline.NewestWorker`) on the newest frame it
+can take, each box read out on the newest depth map in the same image coordinates (lines get
+``depth_frame``, ``depth_age_ms``). ``auto``: ``newest`` for newest-frame sources, else ``every``.
 """
 
 from __future__ import annotations
@@ -86,12 +82,8 @@ class RunnerOptions:
     depth_range: float | None = None  # colour range of the video, metres (None: model max depth)
     max_frames: int | None = None
     log_every: int = 10
-    # overlap reading, inference and output in threads (`depthnet.station.pipeline`);
-    # None: on for newest-frame sources (a camera, a live stream, --realtime), off for in-order ones
-    pipeline: bool | None = None
-    # "every": depth on every frame; "newest": the multi-rate loop (module docstring);
-    # None: newest for newest-frame sources unless pipeline is False, every for in-order ones
-    depth_rate: str | None = None
+    pipeline: bool | None = None  # read / infer / output in threads (`pipelined`; None: by source)
+    depth_rate: str | None = None  # "every" | "newest" (module docstring); None: by source (`depth_rate`)
 
     def __post_init__(self) -> None:
         if self.readout not in BOX_METHODS:
@@ -404,9 +396,8 @@ def depth_rate(source: FrameSource, opts: RunnerOptions) -> str:
 
 
 def pipelined(source: FrameSource, opts: RunnerOptions) -> bool:
-    """Whether the loop runs overlapped: ``opts.pipeline``, else on for newest-frame sources
-    (a camera, a live stream, ``--realtime``: a stream the model may not keep up with) and off
-    for in-order ones (files and folders, one frame after the other, as before)."""
+    """Whether the loop runs overlapped: ``opts.pipeline``, else on for newest-frame sources (a
+    stream the model may not keep up with), off for in-order ones (files, folders)."""
     return opts.pipeline if opts.pipeline is not None else isinstance(source, NewestFrameSource)
 
 
@@ -480,7 +471,10 @@ def _publish_newest(
         run.no_depth_yet += 1
         depth_fields = {"depth_frame": None, "depth_age_ms": None}
     camera = frame_camera(frame, depth.shape[1], run.opts)
-    meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction)
+    tracker = (
+        None if tracking is None else lambda d: live.track(tracking, frame, d, depth.shape[1], camera.focal)
+    )
+    meas, records = read_out(depth, frame, boxes, camera, run.opts, run.correction, tracker)
     if dmap is None:
         meas = [m._replace(note=NOTE_NO_DEPTH_YET) if m.note == NOTE_NO_DEPTH else m for m in meas]
         for r in records:
