@@ -144,7 +144,7 @@ def test_impossible_eval_values_name_the_key(overrides, key):
 
 def test_eval_calibration_file_errors_name_the_key(tmp_path):
     ev, data = eval_cfg(f"eval.calibration={tmp_path / 'none.yaml'}")
-    with pytest.raises(ConfigError, match=r"eval.calibration: cannot read .*none\.yaml"):
+    with pytest.raises(ConfigError, match=r"eval.calibration: .*none\.yaml: cannot read"):
         EvalProtocol.from_config(ev, data)
     (tmp_path / "bad.yaml").write_text("c_o: abc\nc_s: 1\n")
     ev, data = eval_cfg(f"eval.calibration={tmp_path / 'bad.yaml'}")

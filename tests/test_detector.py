@@ -171,7 +171,7 @@ def test_darknet_files_and_unknown_outputs_are_refused(tmp_path):
     with pytest.raises(DetectorError, match="unknown YOLO output shape"):
         YoloDetector(bad)
     flat = export(Planted(np.zeros((6, 85), np.float32)), tmp_path / "flat.onnx", 64)
-    with pytest.raises(DetectorError, match="unknown YOLO output shape"):
+    with pytest.raises(DetectorError, match="is not a YOLO output"):
         YoloDetector(flat)
     with pytest.raises(DetectorError, match="not available"):
         YoloDetector(

@@ -160,7 +160,11 @@ def test_ground_station_log_next_to_out_or_at_log(frame_model, tmp_path, capsys)
     assert _station(model, "--out", str(out), "--video", str(tmp_path / "run" / "depth.mp4")) == 0
     console = capsys.readouterr().err
     lines = [line for line in console.splitlines() if line.strip()]
-    assert lines[0].startswith("[ground-station] depthnet_b0") and any("FPS" in line for line in lines)
+    # the runtime choice, then the model line, then the run
+    assert lines[0].startswith("[ground-station] backend=") and lines[1].startswith(
+        "[ground-station] depthnet_b0"
+    )
+    assert any("FPS" in line for line in lines)
     text = (tmp_path / "run" / "frames.log").read_text()
     for line in lines:
         assert line.removeprefix("warning: ") in text  # the file holds what the console showed
@@ -173,4 +177,6 @@ def test_ground_station_log_next_to_out_or_at_log(frame_model, tmp_path, capsys)
     assert "FPS" in (tmp_path / "gs.log").read_text()
 
     assert _station(tmp_path / "missing.onnx", "--log", str(tmp_path / "bad.log")) == 2
-    assert "error:" in capsys.readouterr().err and "missing.onnx" in (tmp_path / "bad.log").read_text()
+    # a run refused before its first frame leaves no log behind: the error is on the console
+    err = capsys.readouterr().err
+    assert "error:" in err and "missing.onnx" in err and not (tmp_path / "bad.log").exists()

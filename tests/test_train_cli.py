@@ -50,10 +50,11 @@ def test_cli_trains_into_the_hydra_run_dir(tmp_path):
 
 
 def test_cli_fails_clearly_without_pretrained_weights(tmp_path):
-    out = _cli("experiment=nyu_paper", f"hydra.run.dir={tmp_path}")
-    assert out.returncode != 0
+    # data.root given (an empty folder): the experiment's own requirement is what stops it
+    out = _cli("experiment=nyu_paper", f"data.root={tmp_path}", f"hydra.run.dir={tmp_path / 'run'}")
+    assert out.returncode == 2
     assert "model.pretrained is required" in out.stderr
-    assert not (tmp_path / "checkpoints").exists()
+    assert not (tmp_path / "run" / "checkpoints").exists()
 
 
 def test_killed_process_leaves_a_loadable_last_checkpoint(tmp_path):

@@ -170,7 +170,10 @@ def test_module_is_torch_free():
     tree = ast.parse(Path(mod.__file__).read_text())
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
-    assert not [n for n in names if n.split(".")[0] in ("torch", "depthnet")]
+    # torch-free, and of depthnet only the UDP leaf (itself standard library only)
+    assert not [
+        n for n in names if n.split(".")[0] == "torch" or (n.startswith("depthnet") and n != "depthnet.udp")
+    ]
 
 
 def test_wait_for_a_frame_line():
