@@ -9,8 +9,11 @@ transformers' GLPN-B4 in eager PyTorch and the machine's FLOP floors.
 ``--quick``: depthnet_b0 and depthnet_b4 at 480x640, the fp32 paths (PyTorch eager, ONNX
 Runtime, OpenVINO), the int8 paths (ORT static QDQ, NNCF through OpenVINO), the path ``auto``
 picks on this CPU, and GLPN-B4 eager; 2 timed rounds, no profile, no ground-station check
-(any option given on the command line still counts). With ``--ckpt`` the int8 errors are
-those of the trained weights. Paths in a precision this CPU only emulates (bf16 without
+(any option given on the command line still counts). ``--ckpt`` puts a trained checkpoint in
+place of the model of its name (``--model``, or the swept model of that name with the
+checkpoint's own decoder width), so its int8 errors are those of trained weights: ``--quick
+--ckpt runs/quickstart/train/checkpoints/best.pt`` times depthnet_b4's paths on its
+architecture (random weights) and measures the int8 error on the quickstart's depthnet_b0. Paths in a precision this CPU only emulates (bf16 without
 AMX-BF16 / AVX512-BF16, fp16 without AVX512-FP16) are skipped, with a note, unless ``--all``.
 Every stage prints a progress line with the time since the start and the load average.
 
@@ -181,7 +184,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--model", default="depthnet_b4")
     p.add_argument("--reference-model", default="glpdepth_b4", help="our eager GLPDepth ('' for none)")
-    p.add_argument("--ckpt", help="trained depthnet checkpoint of --model (else random init)")
+    p.add_argument(
+        "--ckpt",
+        help="a trained depthnet checkpoint: it replaces the (random) model of its name, --model or a "
+        "swept one; without --model (and --quick) it sets --model",
+    )
     p.add_argument(
         "--precisions",
         default="fp16,int8_dynamic_matmul,int8_static",
@@ -242,8 +249,40 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _combos(args, main_net, weights, workdir, log):
-    """(spec, is the main combo) for the main model at the main size, then the sweep's."""
+def load_trained(args):
+    """The network of ``--ckpt`` (None without), checked against the models of the run.
+
+    The checkpoint stands in for the model of its name: ``--model`` (which it sets when
+    ``--model`` is not given, outside --quick), else the swept model of that name (with its own
+    decoder width: the quickstart's depthnet_b0 has 32). A checkpoint of neither is refused,
+    naming both options."""
+    if not args.ckpt:
+        return None
+    from depthnet.models.pretrained import from_pretrained
+
+    path = Path(args.ckpt)
+    if not path.exists():
+        raise SystemExit(f"--ckpt {path}: no such file or folder")
+    try:
+        net = from_pretrained(path).eval()
+    except ValueError as e:
+        raise SystemExit(f"--ckpt {path}: {e}") from None
+    name = net.config.name
+    swept = csv(args.sweep_models) if args.sweep else []
+    if name != args.model and name not in swept:
+        if not args.model_given:
+            args.model = name
+        else:
+            raise SystemExit(
+                f"--ckpt {path} holds a {name} network: neither --model ({args.model}) nor one of "
+                f"--sweep-models ({', '.join(swept) or 'no --sweep'})"
+            )
+    return net
+
+
+def _combos(args, main_net, weights, workdir, log, trained=None):
+    """(spec, is the main combo) for the main model at the main size, then the sweep's; a
+    trained network (``--ckpt``) of a swept model replaces that model's random ones."""
     exported: dict[tuple[str, int], Path] = {}
 
     def onnx_for(name, width, net):
@@ -280,8 +319,16 @@ def _combos(args, main_net, weights, workdir, log):
     if not args.sweep:
         return
     for name in csv(args.sweep_models):
-        for width in (int(v) for v in csv(args.sweep_decoder_widths)):
-            if name == args.model and width == main_width:
+        stand_in = trained is not None and trained.config.name == name and name != args.model
+        widths = (
+            [trained.config.decoder_channels]
+            if stand_in
+            else [int(v) for v in csv(args.sweep_decoder_widths)]
+        )
+        for width in widths:
+            if stand_in:
+                net, w = trained, "trained"
+            elif name == args.model and width == main_width:
                 net, w = main_net, weights
             else:
                 torch.manual_seed(0)
@@ -359,6 +406,9 @@ def parse(argv=None) -> argparse.Namespace:
         for key, value in QUICK.items():
             if key not in given:
                 setattr(args, key, value)
+        args.model_given = True  # --quick names its models
+    else:
+        args.model_given = any(t == "--model" or t.startswith("--model=") for t in argv)
         if args.sweep_sizes is None:
             args.sweep_sizes = [(args.height, args.width)]
     return args
@@ -397,6 +447,7 @@ def add_auto_path(args, features, notes: list[str]):
 
 def main(argv=None) -> int:
     args = parse(argv)
+    trained = load_trained(args)  # a bad --ckpt stops the run before any work
     started = time.perf_counter()
     from deploy_paths import physical_cores
 
@@ -447,14 +498,10 @@ def main(argv=None) -> int:
         "notes": notes,
     }
     log("stage 2/5: models, exports and paths")
-    if args.ckpt:
-        from depthnet.models.pretrained import from_pretrained
-
-        main_net = from_pretrained(args.ckpt)
-        main_net.eval()
+    if trained is not None and trained.config.name == args.model:
+        main_net, weights = trained, "trained"
     else:
-        main_net = build_model(args.model).eval()
-    weights = "trained" if args.ckpt else "random"
+        main_net, weights = build_model(args.model).eval(), "random"
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="deploy_bench_"))
     workdir.mkdir(parents=True, exist_ok=True)
 
@@ -471,7 +518,7 @@ def main(argv=None) -> int:
             )
         )
     combos = {}
-    for spec, is_main in _combos(args, main_net, weights, workdir, log):
+    for spec, is_main in _combos(args, main_net, weights, workdir, log, trained):
         paths, info = build_paths(spec, threads, log)
         combos[(spec.name, spec.size)] = (spec, info, paths)
         for p in paths:

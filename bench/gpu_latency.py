@@ -37,6 +37,7 @@ from depthnet.errors import ProviderUnavailableError  # noqa: E402
 from depthnet.export.exporter import export_onnx  # noqa: E402
 from depthnet.export.variants import convert_fp16  # noqa: E402
 from depthnet.models import build_model  # noqa: E402
+from depthnet.runtime.cpu import detect  # noqa: E402
 from depthnet.runtime.onnx_runtime import OnnxDepthModel  # noqa: E402
 from depthnet.runtime.torch_runtime import TorchDepthModel  # noqa: E402
 
@@ -206,7 +207,16 @@ def main(argv=None) -> int:
     print("\n" + "\n".join(lines))
     if args.json:
         Path(args.json).write_text(
-            json.dumps(dict(device=name, torch=torch.__version__, size=[h, w], rows=rows), indent=2)
+            json.dumps(
+                dict(
+                    device=name,
+                    torch=torch.__version__,
+                    cpu_features=detect(import_torch=True).to_dict(),
+                    size=[h, w],
+                    rows=rows,
+                ),
+                indent=2,
+            )
         )
     return 0
 

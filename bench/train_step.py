@@ -256,8 +256,7 @@ def main(argv=None) -> int:
                 f"{r['per_sample_bytes'] / gib:.3f} | {r['forecast_bytes'] / gib:.1f} |"
             )
         if args.json:
-            with open(args.json, "w") as f:
-                json.dump(rows, f, indent=2)
+            write_json(args.json, rows)
         return 0
 
     results, failed = [], []
@@ -331,9 +330,16 @@ def main(argv=None) -> int:
                     f"memory {r['peak_mib'] / base['peak_mib']:.2f}x"
                 )
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+        write_json(args.json, results)
     return 1 if failed else 0
+
+
+def write_json(path: str, rows: list[dict]) -> None:
+    """The rows with the CPU's features (`depthnet.runtime.cpu.detect`), as every bench JSON has."""
+    from depthnet.runtime.cpu import detect
+
+    with open(path, "w") as f:
+        json.dump({"cpu_features": detect(import_torch=True).to_dict(), "rows": rows}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -40,7 +40,9 @@ def test_gpu_latency_runs_on_cpu(tmp_path):
         ]
     )
     assert rc == 0
-    rows = json.loads(out.read_text())["rows"]
+    result = json.loads(out.read_text())
+    assert result["cpu_features"]["cpu_class"] and result["cpu_features"]["peak_gflops"]
+    rows = result["rows"]
     assert [r["path"] for r in rows] == ["PyTorch fp32", "PyTorch bf16 channels_last", "ORT cpu fp32"]
     assert all(math.isfinite(r["network_ms"]) and r["frame_ms"] > 0 for r in rows)
 
@@ -51,6 +53,14 @@ def test_train_step_bench_child_measures_a_step():
     )
     assert result["model"] == "depthnet_b0" and result["images_per_s"] > 0 and result["peak_mib"] >= 0
     assert result["params_m"] == 6.902119
+
+
+def test_train_step_json_records_the_cpu(tmp_path):
+    out = tmp_path / "forecast.json"
+    argv = ["--forecast-memory", "--models", "depthnet_b0", "--modes", "fp32", "--batch", "2"]
+    assert _load("train_step").main([*argv, "--crop", "64", "96", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["cpu_features"]["class_label"] and [r["model"] for r in result["rows"]] == ["depthnet_b0"]
 
 
 def test_train_memory_forecast_counts_per_sample_activations():
@@ -140,12 +150,27 @@ def test_deploy_bench_records_every_path_with_its_floor_error_and_recommendation
     assert "Floors (best of several matmuls)" in text and "| depthnet_b0 | 48x80 | 64x64 |" in text
 
 
+def _tiny_checkpoint(tmp_path, name="depthnet_b0", width=16) -> Path:
+    import torch
+
+    from depthnet.checkpoint import model_checkpoint, save_checkpoint
+    from depthnet.models import build_model
+
+    torch.manual_seed(0)
+    path = tmp_path / f"{name}_d{width}.pt"
+    save_checkpoint(path, model_checkpoint(build_model(name, decoder_channels=width).eval()))
+    return path
+
+
 def test_deploy_bench_quick_at_a_tiny_size(tmp_path, capsys):
-    """``--quick`` at 64x96 (depthnet_b0 as both models): progress per stage, the fp32 and int8
-    paths, the auto path marked, the floors with the physical peak, the CPU's features."""
+    """``--quick --ckpt`` at 64x96 (glpdepth_b0 as the main model, the checkpoint's depthnet_b0
+    as the swept one): progress per stage, the fp32 and int8 paths of both, the auto path marked
+    per model, the floors with the physical peak, the CPU's features; the checkpoint's network
+    (its own decoder width) stands in for the random depthnet_b0."""
     pytest.importorskip("openvino")
     out = tmp_path / "quick.json"
-    argv = ["--quick", "--model", "depthnet_b0", "--sweep-models", "", "--height", "64", "--width", "96"]
+    ckpt = _tiny_checkpoint(tmp_path)
+    argv = ["--quick", "--model", "glpdepth_b0", "--height", "64", "--width", "96", "--ckpt", str(ckpt)]
     argv += ["--no-glpn", "--runs", "1", "--floor-size", "256", "--floor-max-s", "0.05"]
     argv += ["--workdir", str(tmp_path), "--json", str(out)]
     assert _load("deploy").main(argv) == 0
@@ -158,16 +183,48 @@ def test_deploy_bench_quick_at_a_tiny_size(tmp_path, capsys):
     paths = result["paths"]
     for rec in paths.values():
         assert all(k in rec for k in PATH_FIELDS)
-    kinds = {(r["backend"], r["precision"]) for r in paths.values()}
-    assert {("pytorch", "fp32"), ("onnxruntime", "fp32"), ("openvino", "fp32")} <= kinds
-    assert {("onnxruntime", "int8"), ("openvino", "int8")} <= kinds
-    auto = [r for r in paths.values() if r.get("auto")]
-    assert len(auto) == 1 and (auto[0]["backend"], auto[0]["precision"]) == (
+    assert {r["model"] for r in paths.values()} == {"glpdepth_b0", "depthnet_b0 (decoder 16)"}
+    for model, weights in (("glpdepth_b0", "random"), ("depthnet_b0 (decoder 16)", "trained")):
+        mine = [r for r in paths.values() if r["model"] == model]
+        assert {r["weights"] for r in mine} == {weights}
+        kinds = {(r["backend"], r["precision"]) for r in mine}
+        assert {("pytorch", "fp32"), ("onnxruntime", "fp32"), ("openvino", "fp32")} <= kinds
+        assert {("onnxruntime", "int8"), ("openvino", "int8")} <= kinds
+        auto = [r for r in mine if r.get("auto")]
+        assert len(auto) == 1, model
+    main_auto = next(r for r in paths.values() if r.get("auto") and r["model"] == "glpdepth_b0")
+    # random weights: int8 is never auto, the float choice is
+    assert (main_auto["backend"], main_auto["precision"]) == (
         result["auto"]["backend"],
         result["auto"]["precision"],
-    )  # random weights: int8 is never auto
+    )
+    trained_int8 = [
+        r
+        for r in paths.values()
+        if r["weights"] == "trained" and r["precision"] == "int8" and r["abs_rel"] <= 0.01
+    ]
+    stand_in_auto = next(r for r in paths.values() if r.get("auto") and r["weights"] == "trained")
+    assert (stand_in_auto["precision"] == "int8") == bool(trained_int8)
     assert result["floors"]["physical"]["fp32"] > 0 and result["machine"]["cpu_features"]["class_label"]
     assert any(t.startswith("int8 target") for t in result["targets"])
+
+
+def test_deploy_bench_ckpt_stands_in_for_the_model_of_its_name(tmp_path, capsys):
+    bench = _load("deploy")
+    ckpt = _tiny_checkpoint(tmp_path)
+    args = bench.parse(["--quick", "--ckpt", str(ckpt)])  # --quick: depthnet_b4, depthnet_b0 swept
+    assert bench.load_trained(args).config.decoder_channels == 16 and args.model == "depthnet_b4"
+    args = bench.parse(["--ckpt", str(ckpt)])  # no --model: the checkpoint's
+    bench.load_trained(args)
+    assert args.model == "depthnet_b0"
+    args = bench.parse(["--model", "depthnet_b2", "--ckpt", str(ckpt)])
+    with pytest.raises(SystemExit, match=r"--ckpt .* depthnet_b0 network: neither --model \(depthnet_b2\)"):
+        bench.load_trained(args)
+    with pytest.raises(SystemExit, match="--ckpt .*nothing.pt: no such file"):
+        bench.load_trained(bench.parse(["--ckpt", str(tmp_path / "nothing.pt")]))
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit, match="--ckpt .*junk.pt"):
+        bench.load_trained(bench.parse(["--ckpt", str(tmp_path / "junk.pt")]))
 
 
 def test_deploy_bench_recommends_int8_only_on_trained_weights():
