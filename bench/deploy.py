@@ -8,8 +8,8 @@ transformers' GLPN-B4 in eager PyTorch and the machine's FLOP floors.
 
 ``--quick``: depthnet_b0 and depthnet_b4 at 480x640, the fp32 paths (PyTorch eager, ONNX
 Runtime, OpenVINO), the int8 paths (ORT static QDQ, NNCF through OpenVINO), the path ``auto``
-picks on this CPU, and GLPN-B4 eager; 2 timed rounds, no profile, no ground-station check
-(any option given on the command line still counts). ``--ckpt`` puts a trained checkpoint in
+picks on this CPU, and GLPN-B4 eager; 2 timed rounds, no ground-station check, a profile only
+where int8 misses its target (any option given on the command line still counts). ``--ckpt`` puts a trained checkpoint in
 place of the model of its name (``--model``, or the swept model of that name with the
 checkpoint's own decoder width), so its int8 errors are those of trained weights: ``--quick
 --ckpt runs/quickstart/train/checkpoints/best.pt`` times depthnet_b4's paths on its
@@ -49,7 +49,9 @@ of the JSON. Targets (reported, not asserted; depthnet_b4 at 480x640):
   fp32 path (on a CPU with native bf16 and int8 dot products: than the fastest bf16 path).
 
 Where a target is missed, the OpenVINO per-layer profile (``--profile``, on by default) of the
-best OpenVINO path and of OpenVINO fp32 says where the time goes. Every path is built first,
+best OpenVINO path and of OpenVINO fp32 says where the time goes; where the int8 target is
+missed (also with --quick, unless --no-profile), that of OpenVINO int8 beside the float path it
+was held to. Every path is built first,
 then timed round-robin (one call of each path per round, ``--pause`` s idle before each call so
 no thread pool still spins from the path before), so all paths share the background load of
 these shared machines: compare timings only within one run. The load average at the start and
@@ -112,7 +114,7 @@ QUICK = {
     "calibration_frames": 2,
     "eval_frames": 1,
     "gs_frames": 0,
-    "profile": False,
+    "profile": None,  # only the int8 profile, where int8 misses its target
     "floor_max_s": 0.3,
 }
 
@@ -370,16 +372,24 @@ def _record(path, times, peaks) -> dict:
     return rec
 
 
-def profiles(combos: dict, main_key: tuple, records: dict, frame, log) -> dict[str, dict]:
-    """OpenVINO per-layer profiles: the main model's fp32 path and its best OpenVINO path (the
-    recommended one, else bf16); each swept model's bf16 path (where the head's time shows)."""
+def profiles(combos: dict, main_key: tuple, records: dict, frame, log, full=True, int8_versus=None) -> dict:
+    """OpenVINO per-layer profiles. ``full``: the main model's fp32 path and its best OpenVINO
+    path (the recommended one, else bf16), each swept model's bf16 path (where the head's time
+    shows). ``int8_versus`` (fp32 | bf16, where the int8 target was missed): the main model's
+    OpenVINO int8 path and its OpenVINO path of that precision, layer type against layer type."""
     out = {}
     for key, (_, _, paths) in combos.items():
         ov_paths = {p.precision: p for p in paths if p.backend == "openvino"}
+        chosen = []
         if key == main_key:
-            best = [p for p in ov_paths.values() if records[p.label]["recommended"]] or [ov_paths.get("bf16")]
-            chosen = [ov_paths.get("fp32"), best[0]]
-        else:
+            if full:
+                best = [p for p in ov_paths.values() if records[p.label]["recommended"]] or [
+                    ov_paths.get("bf16")
+                ]
+                chosen += [ov_paths.get("fp32"), best[0]]
+            if int8_versus:
+                chosen += [ov_paths.get("int8"), ov_paths.get(int8_versus)]
+        elif full:
             chosen = [ov_paths.get("bf16")]
         for p in {c.label: c for c in chosen if c is not None}.values():
             h, w = p.size
@@ -389,6 +399,14 @@ def profiles(combos: dict, main_key: tuple, records: dict, frame, log) -> dict[s
             out[p.label] = prof = ov_profile(p.deploy, xin)
             log(f"profile {p.label}: {list(prof['by_module'].items())[:6]}")
     return out
+
+
+def int8_missed(results: dict, main_key: tuple) -> str | None:
+    """The precision the int8 target compares with (fp32 | bf16) when the target was missed, else None."""
+    line = next((t for t in targets(results, main_key, None) if t.startswith("int8 target")), "")
+    if not line.endswith("missed"):
+        return None
+    return "bf16" if "fastest bf16 path" in line else "fp32"
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -406,11 +424,11 @@ def parse(argv=None) -> argparse.Namespace:
         for key, value in QUICK.items():
             if key not in given:
                 setattr(args, key, value)
+        if args.sweep_sizes is None:
+            args.sweep_sizes = [(args.height, args.width)]
         args.model_given = True  # --quick names its models
     else:
         args.model_given = any(t == "--model" or t.startswith("--model=") for t in argv)
-        if args.sweep_sizes is None:
-            args.sweep_sizes = [(args.height, args.width)]
     return args
 
 
@@ -557,9 +575,23 @@ def main(argv=None) -> int:
             log(f"ground station {key}: {gs[key]}")
         results["ground_station"] = gs
 
-    log("stage 5/5: OpenVINO per-layer profiles" + ("" if args.profile else " (skipped: --no-profile)"))
-    if args.profile:
-        results["profiles"] = profiles(combos, main_key, results["paths"], frame, log)
+    versus = None if args.profile is False else int8_missed(results, main_key)
+    what = (
+        ""
+        if args.profile
+        else " (skipped: --no-profile)"
+        if args.profile is False
+        else " (only if int8 misses its target)"
+    )
+    log(
+        "stage 5/5: OpenVINO per-layer profiles"
+        + what
+        + (f": int8 missed, profiled against {versus}" if versus else "")
+    )
+    if args.profile or versus:
+        results["profiles"] = profiles(
+            combos, main_key, results["paths"], frame, log, full=bool(args.profile), int8_versus=versus
+        )
     results["load_average"] = [load0, load_average()]
     results["bench_s"] = time.perf_counter() - started
     results["targets"] = targets(results, main_key, gs)

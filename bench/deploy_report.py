@@ -137,7 +137,18 @@ def targets(results: dict, main_key: tuple, gs: dict | None) -> list[str]:
             f"{FP32_FLOOR_RATIO:g}x): {'met' if ratio <= FP32_FLOOR_RATIO else 'missed'}"
             + (f"; {r['median_ms'] / phys_ms:.2f}x the physical floor ({phys_ms:.0f} ms)" if phys_ms else "")
         )
-    out += int8_target(mine, results["machine"].get("cpu_features") or {})
+    cpu = results["machine"].get("cpu_features") or {}
+    out += int8_target(mine, cpu)
+    trained = sorted(
+        {(r["model"], tuple(r["size"])) for r in paths.values() if r["weights"] == "trained"} - {main_key}
+    )
+    for key in trained:  # a --ckpt that stands in for a swept model: its int8 error is a trained one
+        group = {
+            k: r
+            for k, r in paths.items()
+            if (r["model"], tuple(r["size"])) == key and r["abs_rel"] is not None
+        }
+        out += int8_target(group, cpu)
     if gs:
         on = gs["pipelined"]
         out.append(
