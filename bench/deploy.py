@@ -2,7 +2,7 @@
 transformers' GLPN-B4 in eager PyTorch and the machine's FLOP floors.
 
     python bench/deploy.py [--ckpt CKPT] [--runs 3] [--json FILE] [--out-md FILE]
-    python bench/deploy.py --quick [--ckpt CKPT]       (about 3 minutes on 2 AVX2 cores)
+    python bench/deploy.py --quick [--ckpt CKPT]       (meant to take at most 3 minutes on 2 idle AVX2 cores)
     python bench/deploy.py --sweep [--sweep-models depthnet_b0,depthnet_b2,depthnet_b4]
         [--sweep-sizes 480x640,240x320] [--sweep-decoder-widths 64]
 
