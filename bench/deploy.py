@@ -216,7 +216,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.5,
         help="seconds one floor matmul may take (n grows up to it)",
     )
-    p.add_argument("--quick", action="store_true", help="the short run of the module docstring (~3 min)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="the short run of the module docstring (meant for <= 3 min on 2 idle AVX2 cores)",
+    )
     p.add_argument(
         "--all",
         action="store_true",
