@@ -2,15 +2,18 @@
 transformers' GLPN-B4 in eager PyTorch and the machine's FLOP floors.
 
     python bench/deploy.py [--ckpt CKPT] [--runs 3] [--json FILE] [--out-md FILE]
-    python bench/deploy.py --quick [--ckpt CKPT]       (about 3 minutes on 2 AVX2 cores)
+    python bench/deploy.py --quick [--ckpt CKPT]       (meant to take at most 3 minutes on 2 idle AVX2 cores)
     python bench/deploy.py --sweep [--sweep-models depthnet_b0,depthnet_b2,depthnet_b4]
         [--sweep-sizes 480x640,240x320] [--sweep-decoder-widths 64]
 
 ``--quick``: depthnet_b0 and depthnet_b4 at 480x640, the fp32 paths (PyTorch eager, ONNX
 Runtime, OpenVINO), the int8 paths (ORT static QDQ, NNCF through OpenVINO), the path ``auto``
-picks on this CPU, and GLPN-B4 eager; 2 timed rounds, no profile, no ground-station check
-(any option given on the command line still counts). With ``--ckpt`` the int8 errors are
-those of the trained weights. Paths in a precision this CPU only emulates (bf16 without
+picks on this CPU, and GLPN-B4 eager; 2 timed rounds, no ground-station check, a profile only
+where int8 misses its target (any option given on the command line still counts). ``--ckpt`` puts a trained checkpoint in
+place of the model of its name (``--model``, or the swept model of that name with the
+checkpoint's own decoder width), so its int8 errors are those of trained weights: ``--quick
+--ckpt runs/quickstart/train/checkpoints/best.pt`` times depthnet_b4's paths on its
+architecture (random weights) and measures the int8 error on the quickstart's depthnet_b0. Paths in a precision this CPU only emulates (bf16 without
 AMX-BF16 / AVX512-BF16, fp16 without AVX512-FP16) are skipped, with a note, unless ``--all``.
 Every stage prints a progress line with the time since the start and the load average.
 
@@ -46,7 +49,9 @@ of the JSON. Targets (reported, not asserted; depthnet_b4 at 480x640):
   fp32 path (on a CPU with native bf16 and int8 dot products: than the fastest bf16 path).
 
 Where a target is missed, the OpenVINO per-layer profile (``--profile``, on by default) of the
-best OpenVINO path and of OpenVINO fp32 says where the time goes. Every path is built first,
+best OpenVINO path and of OpenVINO fp32 says where the time goes; where the int8 target is
+missed (also with --quick, unless --no-profile), that of OpenVINO int8 beside the float path it
+was held to. Every path is built first,
 then timed round-robin (one call of each path per round, ``--pause`` s idle before each call so
 no thread pool still spins from the path before), so all paths share the background load of
 these shared machines: compare timings only within one run. The load average at the start and
@@ -109,7 +114,7 @@ QUICK = {
     "calibration_frames": 2,
     "eval_frames": 1,
     "gs_frames": 0,
-    "profile": False,
+    "profile": None,  # only the int8 profile, where int8 misses its target
     "floor_max_s": 0.3,
 }
 
@@ -181,7 +186,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--model", default="depthnet_b4")
     p.add_argument("--reference-model", default="glpdepth_b4", help="our eager GLPDepth ('' for none)")
-    p.add_argument("--ckpt", help="trained depthnet checkpoint of --model (else random init)")
+    p.add_argument(
+        "--ckpt",
+        help="a trained depthnet checkpoint: it replaces the (random) model of its name, --model or a "
+        "swept one; without --model (and --quick) it sets --model",
+    )
     p.add_argument(
         "--precisions",
         default="fp16,int8_dynamic_matmul,int8_static",
@@ -207,7 +216,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.5,
         help="seconds one floor matmul may take (n grows up to it)",
     )
-    p.add_argument("--quick", action="store_true", help="the short run of the module docstring (~3 min)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="the short run of the module docstring (meant for <= 3 min on 2 idle AVX2 cores)",
+    )
     p.add_argument(
         "--all",
         action="store_true",
@@ -242,8 +255,40 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _combos(args, main_net, weights, workdir, log):
-    """(spec, is the main combo) for the main model at the main size, then the sweep's."""
+def load_trained(args):
+    """The network of ``--ckpt`` (None without), checked against the models of the run.
+
+    The checkpoint stands in for the model of its name: ``--model`` (which it sets when
+    ``--model`` is not given, outside --quick), else the swept model of that name (with its own
+    decoder width: the quickstart's depthnet_b0 has 32). A checkpoint of neither is refused,
+    naming both options."""
+    if not args.ckpt:
+        return None
+    from depthnet.models.pretrained import from_pretrained
+
+    path = Path(args.ckpt)
+    if not path.exists():
+        raise SystemExit(f"--ckpt {path}: no such file or folder")
+    try:
+        net = from_pretrained(path).eval()
+    except ValueError as e:
+        raise SystemExit(f"--ckpt {path}: {e}") from None
+    name = net.config.name
+    swept = csv(args.sweep_models) if args.sweep else []
+    if name != args.model and name not in swept:
+        if not args.model_given:
+            args.model = name
+        else:
+            raise SystemExit(
+                f"--ckpt {path} holds a {name} network: neither --model ({args.model}) nor one of "
+                f"--sweep-models ({', '.join(swept) or 'no --sweep'})"
+            )
+    return net
+
+
+def _combos(args, main_net, weights, workdir, log, trained=None):
+    """(spec, is the main combo) for the main model at the main size, then the sweep's; a
+    trained network (``--ckpt``) of a swept model replaces that model's random ones."""
     exported: dict[tuple[str, int], Path] = {}
 
     def onnx_for(name, width, net):
@@ -280,8 +325,16 @@ def _combos(args, main_net, weights, workdir, log):
     if not args.sweep:
         return
     for name in csv(args.sweep_models):
-        for width in (int(v) for v in csv(args.sweep_decoder_widths)):
-            if name == args.model and width == main_width:
+        stand_in = trained is not None and trained.config.name == name and name != args.model
+        widths = (
+            [trained.config.decoder_channels]
+            if stand_in
+            else [int(v) for v in csv(args.sweep_decoder_widths)]
+        )
+        for width in widths:
+            if stand_in:
+                net, w = trained, "trained"
+            elif name == args.model and width == main_width:
                 net, w = main_net, weights
             else:
                 torch.manual_seed(0)
@@ -323,16 +376,24 @@ def _record(path, times, peaks) -> dict:
     return rec
 
 
-def profiles(combos: dict, main_key: tuple, records: dict, frame, log) -> dict[str, dict]:
-    """OpenVINO per-layer profiles: the main model's fp32 path and its best OpenVINO path (the
-    recommended one, else bf16); each swept model's bf16 path (where the head's time shows)."""
+def profiles(combos: dict, main_key: tuple, records: dict, frame, log, full=True, int8_versus=None) -> dict:
+    """OpenVINO per-layer profiles. ``full``: the main model's fp32 path and its best OpenVINO
+    path (the recommended one, else bf16), each swept model's bf16 path (where the head's time
+    shows). ``int8_versus`` (fp32 | bf16, where the int8 target was missed): the main model's
+    OpenVINO int8 path and its OpenVINO path of that precision, layer type against layer type."""
     out = {}
     for key, (_, _, paths) in combos.items():
         ov_paths = {p.precision: p for p in paths if p.backend == "openvino"}
+        chosen = []
         if key == main_key:
-            best = [p for p in ov_paths.values() if records[p.label]["recommended"]] or [ov_paths.get("bf16")]
-            chosen = [ov_paths.get("fp32"), best[0]]
-        else:
+            if full:
+                best = [p for p in ov_paths.values() if records[p.label]["recommended"]] or [
+                    ov_paths.get("bf16")
+                ]
+                chosen += [ov_paths.get("fp32"), best[0]]
+            if int8_versus:
+                chosen += [ov_paths.get("int8"), ov_paths.get(int8_versus)]
+        elif full:
             chosen = [ov_paths.get("bf16")]
         for p in {c.label: c for c in chosen if c is not None}.values():
             h, w = p.size
@@ -342,6 +403,14 @@ def profiles(combos: dict, main_key: tuple, records: dict, frame, log) -> dict[s
             out[p.label] = prof = ov_profile(p.deploy, xin)
             log(f"profile {p.label}: {list(prof['by_module'].items())[:6]}")
     return out
+
+
+def int8_missed(results: dict, main_key: tuple) -> str | None:
+    """The precision the int8 target compares with (fp32 | bf16) when the target was missed, else None."""
+    line = next((t for t in targets(results, main_key, None) if t.startswith("int8 target")), "")
+    if not line.endswith("missed"):
+        return None
+    return "bf16" if "fastest bf16 path" in line else "fp32"
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -361,6 +430,9 @@ def parse(argv=None) -> argparse.Namespace:
                 setattr(args, key, value)
         if args.sweep_sizes is None:
             args.sweep_sizes = [(args.height, args.width)]
+        args.model_given = True  # --quick names its models
+    else:
+        args.model_given = any(t == "--model" or t.startswith("--model=") for t in argv)
     return args
 
 
@@ -397,6 +469,7 @@ def add_auto_path(args, features, notes: list[str]):
 
 def main(argv=None) -> int:
     args = parse(argv)
+    trained = load_trained(args)  # a bad --ckpt stops the run before any work
     started = time.perf_counter()
     from deploy_paths import physical_cores
 
@@ -447,14 +520,10 @@ def main(argv=None) -> int:
         "notes": notes,
     }
     log("stage 2/5: models, exports and paths")
-    if args.ckpt:
-        from depthnet.models.pretrained import from_pretrained
-
-        main_net = from_pretrained(args.ckpt)
-        main_net.eval()
+    if trained is not None and trained.config.name == args.model:
+        main_net, weights = trained, "trained"
     else:
-        main_net = build_model(args.model).eval()
-    weights = "trained" if args.ckpt else "random"
+        main_net, weights = build_model(args.model).eval(), "random"
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="deploy_bench_"))
     workdir.mkdir(parents=True, exist_ok=True)
 
@@ -471,7 +540,7 @@ def main(argv=None) -> int:
             )
         )
     combos = {}
-    for spec, is_main in _combos(args, main_net, weights, workdir, log):
+    for spec, is_main in _combos(args, main_net, weights, workdir, log, trained):
         paths, info = build_paths(spec, threads, log)
         combos[(spec.name, spec.size)] = (spec, info, paths)
         for p in paths:
@@ -510,9 +579,23 @@ def main(argv=None) -> int:
             log(f"ground station {key}: {gs[key]}")
         results["ground_station"] = gs
 
-    log("stage 5/5: OpenVINO per-layer profiles" + ("" if args.profile else " (skipped: --no-profile)"))
-    if args.profile:
-        results["profiles"] = profiles(combos, main_key, results["paths"], frame, log)
+    versus = None if args.profile is False else int8_missed(results, main_key)
+    what = (
+        ""
+        if args.profile
+        else " (skipped: --no-profile)"
+        if args.profile is False
+        else " (only if int8 misses its target)"
+    )
+    log(
+        "stage 5/5: OpenVINO per-layer profiles"
+        + what
+        + (f": int8 missed, profiled against {versus}" if versus else "")
+    )
+    if args.profile or versus:
+        results["profiles"] = profiles(
+            combos, main_key, results["paths"], frame, log, full=bool(args.profile), int8_versus=versus
+        )
     results["load_average"] = [load0, load_average()]
     results["bench_s"] = time.perf_counter() - started
     results["targets"] = targets(results, main_key, gs)
