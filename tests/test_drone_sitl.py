@@ -184,6 +184,9 @@ def test_ground_station_flies_arducopter_sitl(sitl_url, tmp_path):
         if summary:
             assert summary["landed"] and summary["live"]["exit_action"] == "land"
             assert summary["live"]["interventions"].get("speed_limit", 0) > 0
+            # the EKF came up during the take-off's wait at the latest: the controller flies the map frame
+            assert summary["live"]["control_frame"] == "map", summary["live"]
+            assert summary["live"]["adapter"]["setpoints_sent"] == stats["setpoints_sent"]
         print(f"measured: {json.dumps(stats)}")
     assert "(interrupted)" in runs[1][3] and "(interrupted)" not in runs[0][3]
     print(f"SIGTERM -> exit {runs[1][4]:.1f} s")
