@@ -12,6 +12,20 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 #: package -> depthnet packages it must never import (docs/architecture.md, "what each package may import")
+#: what the live view and the flight records never import (both are observers of a run)
+OBSERVERS_NEVER = {
+    "station",
+    "sim",
+    "runtime",
+    "drone",
+    "training",
+    "export",
+    "predict",
+    "evaluation",
+    "data",
+    "cli",
+}
+
 FORBIDDEN = {
     "follow": {
         "runtime",
@@ -60,30 +74,8 @@ FORBIDDEN = {
     },
     "checkpoint": {"models"},
     # the live view and the flight records: below the ground station and the simulator, above the follow core
-    "view": {
-        "station",
-        "sim",
-        "runtime",
-        "drone",
-        "training",
-        "export",
-        "predict",
-        "evaluation",
-        "data",
-        "cli",
-    },
-    "record": {
-        "station",
-        "sim",
-        "runtime",
-        "drone",
-        "training",
-        "export",
-        "predict",
-        "evaluation",
-        "data",
-        "cli",
-    },
+    "view": OBSERVERS_NEVER,
+    "record": OBSERVERS_NEVER,
 }
 
 
