@@ -110,6 +110,7 @@ def test_controller_fields_and_udp_commands(models, folder, tmp_path):
             tmp_path,
             *("--model", depth, "--source", folder, "--detector", detectors["v8"], "--commands", url),
             *("--tracker", "off"),  # without ids the controller takes the highest score
+            *("--setpoint-hz", "200"),  # setpoints between the frames of this short run, whatever its speed
         )
         datagrams = []  # every setpoint of the run (20 Hz) and the landing, already queued
         rx.settimeout(0.5)
