@@ -1,5 +1,5 @@
-"""The ground station and the MAVLink adapter fly ArduCopter SITL (ArduPilot's own flight code;
-../shared/sitl/README.md): skipped unless DEPTHNET_ARDUPILOT_SITL names the ``arducopter`` binary
+"""The ground station and the MAVLink adapter fly ArduCopter SITL (ArduPilot's own flight code,
+Copter 4.7.0-dev built from its source): skipped unless DEPTHNET_ARDUPILOT_SITL names the ``arducopter`` binary
 (.ci/run sets it).
 
 One SITL for the module. `test_ground_station_flies_arducopter_sitl`: ``depthnet ground-station
