@@ -22,8 +22,8 @@ the command, the pose, the safety report and the camera.
 The controller (`depthnet.follow.controller.TrackingController`) knows nothing of transports.
 With ``--drone URL`` its command goes through the safety supervisor to the drone adapter
 (`depthnet.station.flight`), with the pose of the adapter's telemetry when it reports one (map
-frame); without a drone it goes out as one JSON datagram (``--commands udp://HOST:PORT``,
-`depthnet.udp.UdpCommandSender`). Without the drone's odometry the controller
+frame); ``--commands udp://HOST:PORT`` is ``--drone udp://...`` (JSON datagrams, supervised as
+every command is); without a drone (``--control``) it is only written into the line. Without the drone's odometry the controller
 runs in the drone's body frame (p_d = 0, psi_d = 0 at each frame, setpoints relative to the pose
 at capture; `depthnet.follow.controller`). Schemas: docs/tracking.md.
 """
@@ -61,14 +61,13 @@ class Tracking:
     """What runs around the depth model in the live loop (each part optional).
 
     ``detector``: a callable BGR frame -> [Detection] (e.g. `depthnet.runtime.detector.YoloDetector`);
-    ``controller``: the tracking controller; ``commands``: an object with ``send(dict) -> bool``
-    (`UdpCommandSender`), each command goes out as one datagram; ``track_labels``: the box labels
+    ``controller``: the tracking controller; ``flight``: the supervisor and the drone adapter that
+    every command leaves through (``--drone``, ``--commands``); ``track_labels``: the box labels
     the controller may follow (None: every box of the frame).
     """
 
     detector: Callable[[Any], list[Detection]] | None = None
     controller: TrackingController | None = None
-    commands: Any = None
     track_labels: frozenset[str] | None = None
     flight: Any = None  # `depthnet.station.flight.Flight` (``--drone``): supervisor and adapter
     tracker: Any = None  # `depthnet.follow.tracker.ByteTracker` (``--tracker on``)
@@ -84,7 +83,6 @@ class Tracking:
     detector_ms: list[float] = field(default_factory=list)
     mode_switches: int = 0
     modes: dict[str, int] = field(default_factory=dict)
-    commands_failed: int = 0
     last: Command | None = None
     created: float = field(default_factory=time.perf_counter)  # the flight streams from about here ...
     stream_end: float | None = None  # ... to here (`finish`, before the on-exit action)
@@ -110,9 +108,6 @@ class Tracking:
             out["control_modes"] = dict(self.modes)
             out["mode_switches"] = self.mode_switches
             out["final_mode"] = self.controller.mode
-        if self.commands is not None:
-            out["commands_sent"] = int(getattr(self.commands, "sent", 0))
-            out["commands_failed"] = self.commands_failed
         if self.flight is not None:
             out.update(self.flight.stats())
         if self.tracker is not None:
@@ -210,10 +205,6 @@ def _control(
     doc = cmd.to_json()
     if flight is not None:
         flight.publish({**doc, "frame": frame.index})
-    if tracking.commands is not None:
-        datagram = {**doc, "frame": frame.index}
-        if not tracking.commands.send(datagram):
-            tracking.commands_failed += 1
     del doc["schema"]
     if safety is not None:
         doc["safety"] = safety

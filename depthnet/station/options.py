@@ -27,7 +27,6 @@ from depthnet.station.box_stream import BoxStream, is_stream
 from depthnet.station.boxes import BoxIndex
 from depthnet.station.flight import ON_EXIT, Flight
 from depthnet.station.live import Tracking
-from depthnet.udp import UdpCommandSender
 
 __all__ = [
     "add_live_arguments",
@@ -203,8 +202,8 @@ def add_live_arguments(p: argparse.ArgumentParser, positive, non_negative) -> No
     )
     g.add_argument(
         "--commands",
-        help="udp://HOST:PORT: send each command as one JSON datagram (implies --control); "
-        "an alias of --drone udp://HOST:PORT where that adapter is installed",
+        help="udp://HOST:PORT: an alias of --drone udp://HOST:PORT (JSON datagrams at --setpoint-hz, "
+        "through the safety supervisor; implies --control)",
     )
     g.add_argument(
         "--tracker",
@@ -319,7 +318,7 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
             threads=args.threads,
             backend=args.detector_backend,
         )
-    controller = commands = flight = None
+    controller = flight = None
     if control:
         frame = "body"
         if drone_url is not None:
@@ -338,17 +337,11 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
             frame = flight.frame
         config, _ = check_control_flags(args, frame)
         controller = TrackingController(config)
-        if args.commands is not None and flight is None:
-            try:
-                commands = UdpCommandSender(args.commands)
-            except (OSError, ValueError) as e:
-                raise ValueError(f"--commands {args.commands}: {e}") from e
     labels = frozenset(args.track_label) if args.track_label else None
     tracker = ByteTracker(TrackerConfig(track_buffer=args.track_buffer)) if track else None
     tracking = Tracking(
         detector=detector,
         controller=controller,
-        commands=commands,
         track_labels=labels,
         flight=flight,
         tracker=tracker,
@@ -357,16 +350,12 @@ def build_tracking(args: argparse.Namespace) -> Tracking | None:
 
 
 def _drone_url(args: argparse.Namespace) -> str | None:
-    """The drone to fly (None: no flight): ``--drone``, else ``--commands`` where the udp adapter
-    is installed (otherwise ``--commands`` sends the controller's datagrams itself, unsupervised)."""
+    """The drone to fly (None: no flight): ``--drone``, else ``--commands`` (an alias of
+    ``--drone udp://...``: its datagrams, like every command, pass the safety supervisor)."""
     drone = None if args.drone in (None, "none") else args.drone
     if args.commands is not None:
         if drone is not None and drone != args.commands:
             raise ValueError(f"--commands {args.commands} and --drone {args.drone}: give one drone")
-        try:
-            import depthnet.drone.udp  # noqa: F401 - registers the udp adapter
-        except ModuleNotFoundError:
-            return drone
         drone = args.commands
     return drone
 
@@ -389,10 +378,8 @@ def open_flight(args: argparse.Namespace, url: str) -> Flight:
 
 
 def close_live(boxes: Any, tracking: Tracking | None) -> None:
-    """Stop the boxes reader and close the command socket (what `open_boxes` / `build_tracking` opened)."""
+    """Stop the boxes reader and end the flight (what `open_boxes` / `build_tracking` opened)."""
     if isinstance(boxes, BoxStream):
         boxes.close()
-    if tracking is not None and tracking.commands is not None:
-        tracking.commands.close()
     if tracking is not None and tracking.flight is not None:
         tracking.flight.finish("closed")
