@@ -7,8 +7,10 @@ transformers' GLPN-B4 in eager PyTorch and the machine's FLOP floors.
         [--sweep-sizes 480x640,240x320] [--sweep-decoder-widths 64]
 
 ``--quick``: depthnet_b0 and depthnet_b4 at 480x640, the fp32 paths (PyTorch eager, ONNX
-Runtime, OpenVINO), the int8 paths (ORT static QDQ, NNCF through OpenVINO), the path ``auto``
-picks on this CPU, and GLPN-B4 eager; 2 timed rounds, no ground-station check, a profile only
+Runtime, OpenVINO), the int8 paths (NNCF through OpenVINO on both, ORT static QDQ on
+depthnet_b0), the path ``auto`` picks on this CPU, and GLPN-B4 eager; the int8 models are
+quantised in the background while the float paths are built; 2 timed rounds (each path's
+error measurement at build time is its warm-up), no ground-station check, a profile only
 where int8 misses its target (any option given on the command line still counts). ``--ckpt`` puts a trained checkpoint in
 place of the model of its name (``--model``, or the swept model of that name with the
 checkpoint's own decoder width), so its int8 errors are those of trained weights: ``--quick
@@ -78,8 +80,8 @@ from depthnet.station.sources import SyntheticSource
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchargs.py, also when loaded by path
 from benchargs import count, seconds, side  # noqa: E402
 from deploy_paths import (  # noqa: E402
+    ComboBuild,
     ComboSpec,
-    build_paths,
     describe,
     floor_ms,
     ground_station_rate,
@@ -92,6 +94,7 @@ from deploy_paths import (  # noqa: E402
 )
 from deploy_report import mark_auto, recommend, tables, targets  # noqa: E402, F401  (recommend: tests)
 from floors import describe_floors, measure_floors  # noqa: E402
+from int8_jobs import Quantiser  # noqa: E402
 
 BASELINE_PATH = "transformers GLPN-B4 eager"
 #: what --quick sets, unless the option is on the command line
@@ -104,12 +107,13 @@ QUICK = {
     "sweep_sizes": None,  # the main size
     "sweep_heads": "full",
     "sweep_decoder_widths": "64",
-    "precisions": "int8_static",
+    "precisions": "",  # depthnet_b4: ONNX Runtime fp32 only (its static QDQ is ~1 min of graph passes)
+    "sweep_precisions": "int8_static",
     "torch_precisions": "",
     "ov_precisions": "fp32,int8",
     "reference_model": "",
     "runs": 2,
-    "warmup": 1,
+    "warmup": 0,  # each path ran once when it was built (its error measurement): that was its warm-up
     "pause": 0.3,
     "calibration_frames": 2,
     "eval_frames": 1,
@@ -196,6 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="fp16,int8_dynamic_matmul,int8_static",
         help="reduced-precision ONNX Runtime paths: fp16, fp16_head32, int8_dynamic, int8_dynamic_matmul, "
         "int8_static (int8_dynamic: ~5x slower than fp32 on CPU, ConvInteger)",
+    )
+    p.add_argument(
+        "--sweep-precisions",
+        default=None,
+        help="reduced-precision ONNX Runtime paths of the swept models (default: --precisions)",
     )
     p.add_argument("--int8-ops", default="MatMul,Conv", help="ops quantised by int8_dynamic / int8_static")
     p.add_argument(
@@ -348,6 +357,8 @@ def _combos(args, main_net, weights, workdir, log, trained=None):
                         continue
                     onnx = onnx_for(f"{name}_{head}", width, variant)
                     spec = ComboSpec(label, variant, size, w, onnx, **common)
+                    if args.sweep_precisions is not None:
+                        spec.ort_precisions = ["fp32", *csv(args.sweep_precisions)]
                     spec.suffix = f" @{size[0]}x{size[1]}"
                     spec.experimental = head != "full"
                     yield spec, False
@@ -440,8 +451,15 @@ def skip_emulated(args, features, notes: list[str]) -> None:
     """Drop the precisions this CPU only emulates from the path lists (unless --all), with a note."""
     if args.all:
         return
-    lists = {"torch_precisions": "PyTorch", "precisions": "ONNX Runtime", "ov_precisions": "OpenVINO"}
+    lists = {
+        "torch_precisions": "PyTorch",
+        "precisions": "ONNX Runtime",
+        "sweep_precisions": "ONNX Runtime (sweep)",
+        "ov_precisions": "OpenVINO",
+    }
     for key, runtime in lists.items():
+        if getattr(args, key) is None:
+            continue
         kept = []
         for precision in csv(getattr(args, key)):
             lacking = features.lacks(precision.split("_")[0])
@@ -540,12 +558,23 @@ def main(argv=None) -> int:
             )
         )
     combos = {}
-    for spec, is_main in _combos(args, main_net, weights, workdir, log, trained):
-        paths, info = build_paths(spec, threads, log)
-        combos[(spec.name, spec.size)] = (spec, info, paths)
-        for p in paths:
-            p.info["sweep"] = not is_main
-        built += paths
+    quantiser = Quantiser(jobs=2)  # int8 models quantised while the float paths are built
+    try:
+        builds = []
+        for spec, is_main in _combos(args, main_net, weights, workdir, log, trained):
+            builds.append((ComboBuild(spec, threads, log), is_main))
+            builds[-1][0].start(quantiser)
+        for build, _ in builds:
+            build.floats()
+        for build, is_main in builds:
+            build.int8(quantiser)
+            spec = build.spec
+            combos[(spec.name, spec.size)] = (spec, build.info, build.paths)
+            for p in build.paths:
+                p.info["sweep"] = not is_main
+            built += build.paths
+    finally:
+        quantiser.close()
     runners = {p.label: p.run for p in built}
     log(
         f"stage 3/5: timing {len(runners)} paths round-robin: {args.warmup} warm-up + {args.runs} timed rounds"

@@ -20,13 +20,12 @@ import os
 import platform
 import re
 import statistics
-import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -50,6 +49,9 @@ from depthnet.runtime.torch_runtime import TorchDepthModel
 from depthnet.station.runner import RunnerOptions
 from depthnet.station.runner import run as run_ground_station
 from depthnet.station.sources import Frame, FrameSource
+
+if TYPE_CHECKING:  # bench/int8_jobs.py (bench/ is on sys.path: bench/deploy.py puts it there)
+    from int8_jobs import Quantiser
 
 PRECISION_CLASS = {  # an ORT / PyTorch / OpenVINO precision -> the precision of its JSON record
     "fp32": "fp32",
@@ -241,42 +243,6 @@ def read_ov_model(onnx_path: Path, network_size: tuple[int, int]):
     return m
 
 
-_NNCF_CHILD = """
-import sys
-import nncf, numpy as np, openvino as ov
-onnx, h, w, npy, xml = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5]
-m = ov.Core().read_model(onnx)
-m.reshape({m.input(0): ov.PartialShape([1, 3, h, w])})
-calib = list(np.load(npy))
-q = nncf.quantize(m, nncf.Dataset(calib), subset_size=len(calib), model_type=nncf.ModelType.TRANSFORMER)
-ov.save_model(q, xml)
-"""
-
-
-def nncf_int8(onnx_path: Path, network_size, calib_inputs: Sequence[np.ndarray]):
-    """NNCF post-training int8 (transformer preset: softmax / layer norms stay unquantised), in a
-    child process whose memory goes back to the OS when it ends (its calibration passes hold
-    gigabytes at 480x640); the quantised model is saved as OpenVINO IR next to the ONNX file."""
-    import subprocess
-
-    h, w = network_size
-    stem = f"{onnx_path.stem}.nncf_int8_{h}x{w}"
-    npy, xml = onnx_path.with_name(f"{stem}.calib.npy"), onnx_path.with_name(f"{stem}.xml")
-    np.save(npy, np.stack(list(calib_inputs)))
-    try:
-        subprocess.run(
-            [sys.executable, "-c", _NNCF_CHILD, str(onnx_path), str(h), str(w), str(npy), str(xml)],
-            check=True,
-            capture_output=True,
-            text=True,
-        )
-    except subprocess.CalledProcessError as e:
-        raise RuntimeError(f"NNCF quantisation failed: {e.stderr.strip().splitlines()[-1:]}") from None
-    finally:
-        npy.unlink(missing_ok=True)
-    return shared_core().read_model(str(xml))
-
-
 @dataclass
 class ComboSpec:
     """One model at one frame size, and which of its paths to build."""
@@ -296,63 +262,132 @@ class ComboSpec:
     experimental: bool = False  # a variant whose accuracy is not measured: never recommended
 
 
-def build_paths(spec: ComboSpec, threads: int, log=print) -> tuple[list[BenchPath], dict[str, Any]]:
-    """Every requested path of one model at one size, with the fp32 depth spread and FLOPs."""
-    h, w = spec.size
-    frame = sample_frames(1, h, w, seed=123, split="test")[0]
-    x = network_input(frame_to_tensor(frame), spec.net, resize_to_multiple=True)
-    net_size = tuple(x.shape[-2:])
-    flops, per_module = module_flops(spec.net, x)
-    eval_frames = sample_frames(spec.eval_frames, h, w, seed=0, split="val")
-    calib_frames = sample_frames(spec.calibration_frames, h, w, seed=0, split="train")
-    fp32 = OnnxDepthModel(spec.onnx, threads=threads)
-    ref = [fp32.predict(f) for f in eval_frames]
-    spread = np.concatenate([d.ravel() for d in ref])
-    info = {
-        "flops": flops,
-        "params": count_parameters(spec.net),
-        "network_size": list(net_size),
-        "head_flops_share": head_share(per_module, flops),
-        "fp32_depth": {k: float(getattr(spread, k)()) for k in ("min", "max", "mean", "std")},
-    }
-    log(
-        f"{spec.name} {h}x{w} (network {net_size[0]}x{net_size[1]}): {flops / 1e9:.1f} GFLOP, "
-        f"head {100 * (info['head_flops_share'] or 0):.0f} % of them; fp32 depth {spread.min():.2f}..{spread.max():.2f} m"
-    )
-    paths: list[BenchPath] = []
+#: the paths whose model is quantised in the background (`int8_jobs.Quantiser`): backend,
+#: precision -> the quantiser's kind
+BACKGROUND = {("onnxruntime", "int8_static"): "ort_static", ("openvino", "int8"): "nncf"}
 
-    def add(label, backend, precision, kind, run, predict, deploy=None, **extra):
+
+class ComboBuild:
+    """The paths of one model at one frame size, built in two passes so that the int8
+    quantisations run while the float paths are built: `start` submits them to the quantiser,
+    `floats` builds every other path, `int8` collects them; `paths` keeps the order of the
+    spec's precisions whatever the order they were built in."""
+
+    def __init__(self, spec: ComboSpec, threads: int, log=print):
+        self.spec, self.threads, self.log = spec, threads, log
+        h, w = spec.size
+        self.frame = sample_frames(1, h, w, seed=123, split="test")[0]
+        self.x = network_input(frame_to_tensor(self.frame), spec.net, resize_to_multiple=True)
+        self.net_size = tuple(self.x.shape[-2:])
+        self.flops, per_module = module_flops(spec.net, self.x)
+        self.eval_frames = sample_frames(spec.eval_frames, h, w, seed=0, split="val")
+        self.calib_frames = sample_frames(spec.calibration_frames, h, w, seed=0, split="train")
+        self.fp32 = OnnxDepthModel(spec.onnx, threads=threads)
+        self.ref = [self.fp32.predict(f) for f in self.eval_frames]
+        spread = np.concatenate([d.ravel() for d in self.ref])
+        self.info = {
+            "flops": self.flops,
+            "params": count_parameters(spec.net),
+            "network_size": list(self.net_size),
+            "head_flops_share": head_share(per_module, self.flops),
+            "fp32_depth": {k: float(getattr(spread, k)()) for k in ("min", "max", "mean", "std")},
+        }
+        ns = self.net_size
+        log(
+            f"{spec.name} {h}x{w} (network {ns[0]}x{ns[1]}): {self.flops / 1e9:.1f} GFLOP, head "
+            f"{100 * (self.info['head_flops_share'] or 0):.0f} % of them; fp32 depth {spread.min():.2f}..{spread.max():.2f} m"
+        )
+        self._order = [("pytorch", p) for p in spec.torch_precisions]
+        self._order += [("onnxruntime", p) for p in spec.ort_precisions]
+        self._order += [("openvino", p) for p in spec.ov_precisions]
+        self._built: list[tuple[int, BenchPath]] = []
+        self._openvino = bool(spec.ov_precisions) and _has_openvino(log)
+        self._built_at = time.perf_counter()
+
+    @property
+    def paths(self) -> list[BenchPath]:
+        return [p for _, p in sorted(self._built, key=lambda item: item[0])]
+
+    def _background(self) -> list[tuple[str, str, str]]:
+        return [
+            (backend, precision, BACKGROUND[(backend, precision)])
+            for backend, precision in self._order
+            if (backend, precision) in BACKGROUND and (backend != "openvino" or self._openvino)
+        ]
+
+    def start(self, quantiser: Quantiser) -> None:
+        """Submit this combo's int8 quantisations (calibrated on the spec's train frames)."""
+        jobs = self._background()
+        if jobs:
+            inputs = [self.fp32.prepare(f)[0] for f in self.calib_frames]
+            ops = list(self.spec.int8_ops) if self.spec.int8_ops else None
+            for _, _, kind in jobs:
+                quantiser.submit(
+                    kind, self.spec.onnx, self.net_size, inputs, ops if kind == "ort_static" else None
+                )
+
+    def add(self, backend, label, precision, kind, run, predict, deploy=None, **extra) -> BenchPath:
+        spec = self.spec
         p = BenchPath(
             f"{spec.name}{spec.suffix} {label}",
             spec.name,
-            (h, w),
-            net_size,
+            spec.size,
+            self.net_size,
             backend,
             PRECISION_CLASS[precision],
             kind,
             run,
-            flops,
+            self.flops,
             spec.weights,
             predict,
             deploy,
             extra,
         )
-        p.info.update(head_flops_share=info["head_flops_share"], experimental=spec.experimental)
+        p.info.update(head_flops_share=self.info["head_flops_share"], experimental=spec.experimental)
         if predict is not None:
-            p.info.update(merge_errors([depth_error(r, predict(f)) for r, f in zip(ref, eval_frames)]))
-        paths.append(p)
+            errors = [depth_error(r, predict(f)) for r, f in zip(self.ref, self.eval_frames)]
+            p.info.update(merge_errors(errors))
+        self._built.append((self._order.index((backend, precision)), p))
         release_memory()
-        log(f"  built {p.label} ({time.perf_counter() - built_at[0]:.0f} s, RSS {rss_gib():.1f} GiB)")
-        built_at[0] = time.perf_counter()
+        self.log(f"  built {p.label} ({time.perf_counter() - self._built_at:.0f} s, RSS {rss_gib():.1f} GiB)")
+        self._built_at = time.perf_counter()
         return p
 
-    built_at = [time.perf_counter()]
+    def floats(self) -> None:
+        """Every path but the background ones: PyTorch, ONNX Runtime, OpenVINO."""
+        self._built_at = time.perf_counter()
+        for backend, precision in self._order:
+            if (backend, precision) in BACKGROUND:
+                continue
+            if backend == "pytorch":
+                self._torch(precision)
+            elif backend == "onnxruntime":
+                self._ort(precision)
+            elif self._openvino:
+                self._ov(precision)
 
-    for precision in spec.torch_precisions:
+    def int8(self, quantiser: Quantiser) -> None:
+        """The background paths, each once its quantisation ends (a failure is logged)."""
+        for backend, precision, kind in self._background():
+            self._built_at = time.perf_counter()
+            try:
+                model_file, seconds = quantiser.result(kind, self.spec.onnx, self.net_size)
+                self.log(
+                    f"  quantised {self.spec.name}{self.spec.suffix} {kind} in {seconds:.0f} s (in the background)"
+                )
+            except Exception as e:
+                self.log(f"{'ORT' if backend == 'onnxruntime' else 'OpenVINO'} {precision}: failed: {e}")
+                continue
+            if backend == "onnxruntime":
+                self._ort(precision, model_file)
+            else:
+                self._ov(precision, model_file)
+
+    def _torch(self, precision: str) -> None:
+        spec = self.spec
         if precision == "fp32":  # the network itself, not a copy: one b4 less in memory
-            xin = x
 
-            def run(net=spec.net, xin=xin):
+            def run(net=spec.net, xin=self.x):
                 with torch.inference_mode():
                     return net(xin)
 
@@ -360,93 +395,88 @@ def build_paths(spec: ComboSpec, threads: int, log=print) -> tuple[list[BenchPat
                 with torch.inference_mode():
                     return predict_depth(net, frame_to_tensor(f), resize_to_multiple=True)[0, 0].numpy()
 
-            add("eager", "pytorch", "fp32", "PyTorch eager fp32", run, predict)
-            continue
-        tm = TorchDepthModel(spec.net, precision, threads=threads)
-        xin, _ = tm.prepare(frame)
+            self.add("pytorch", "eager", "fp32", "PyTorch eager fp32", run, predict)
+            return
+        tm = TorchDepthModel(spec.net, precision, threads=self.threads)
+        xin, _ = tm.prepare(self.frame)
+        run = lambda tm=tm, xin=xin: tm.run(xin)  # noqa: E731
         kind = f"PyTorch eager {precision} (channels_last)"
-        add(
-            f"PyTorch {precision} channels_last",
-            "pytorch",
-            precision,
-            kind,
-            lambda tm=tm, xin=xin: tm.run(xin),
-            tm.predict,
-            tm,
-        )
+        self.add("pytorch", f"PyTorch {precision} channels_last", precision, kind, run, tm.predict, tm)
 
-    ops = list(spec.int8_ops) if spec.int8_ops else None
-    for precision in spec.ort_precisions:
-        path = spec.onnx if precision == "fp32" else precision_variant_path(spec.onnx, precision)
+    def _ort(self, precision: str, model_file: Path | None = None) -> None:
+        spec = self.spec
+        path = model_file or (
+            spec.onnx if precision == "fp32" else precision_variant_path(spec.onnx, precision)
+        )
         t0 = time.perf_counter()
         try:
-            if precision == "fp16":
+            if model_file is not None:
+                pass  # quantised in the background
+            elif precision == "fp16":
                 convert_fp16(spec.onnx, path)
             elif precision == "fp16_head32":
                 convert_fp16(spec.onnx, path, keep_output_head_fp32=True)
             elif precision == "int8_dynamic_matmul":  # MatMul/Gemm only (ConvInteger is slow on CPU)
                 quantize_int8(spec.onnx, path, mode="dynamic", op_types=["MatMul", "Gemm"])
-            elif precision in ("int8_dynamic", "int8_static"):
-                mode = precision.split("_")[1]
-                calib = [fp32.prepare(f)[0] for f in calib_frames] if mode == "static" else None
-                quantize_int8(spec.onnx, path, mode=mode, calibration_inputs=calib, op_types=ops)
+            elif precision == "int8_dynamic":
+                ops = list(spec.int8_ops) if spec.int8_ops else None
+                quantize_int8(spec.onnx, path, mode="dynamic", op_types=ops)
             elif precision != "fp32":
                 raise ValueError(f"unknown ONNX Runtime precision {precision}")
-            m = fp32 if precision == "fp32" else OnnxDepthModel(path, threads=threads)
+            m = self.fp32 if precision == "fp32" else OnnxDepthModel(path, threads=self.threads)
         except Exception as e:  # e.g. a kernel missing on this provider: reported, the bench goes on
-            log(f"ORT {precision}: failed: {type(e).__name__}: {e}")
-            continue
-        xin, _ = m.prepare(frame)
-        add(
-            f"ORT {precision}",
+            self.log(f"ORT {precision}: failed: {type(e).__name__}: {e}")
+            return
+        xin, _ = m.prepare(self.frame)
+        kind = f"ORT {m.meta.precision} (all optimisations, {self.threads} threads)"
+        run = lambda m=m, xin=xin: m.run(xin)  # noqa: E731
+        self.add(
             "onnxruntime",
+            f"ORT {precision}",
             precision,
-            f"ORT {m.meta.precision} (all optimisations, {threads} threads)",
-            lambda m=m, xin=xin: m.run(xin),
+            kind,
+            run,
             m.predict,
             m,
             convert_s=time.perf_counter() - t0,
         )
 
-    if spec.ov_precisions:
+    def _ov(self, precision: str, model_file: Path | None = None) -> None:
+        t0 = time.perf_counter()
         try:
-            import openvino  # noqa: F401
-        except ImportError:
-            log("OpenVINO paths skipped: openvino is not installed (pip install openvino nncf)")
-        else:
-            xin, _ = fp32.prepare(frame)
-            for precision in spec.ov_precisions:
-                t0 = time.perf_counter()
-                try:
-                    if precision == "int8":
-                        calib = [fp32.prepare(f)[0] for f in calib_frames]
-                        ov_model, hint, kind = (
-                            nncf_int8(spec.onnx, net_size, calib),
-                            "bf16",
-                            f"OpenVINO NNCF int8 ({len(calib)} calibration frames, the rest bf16)",
-                        )
-                    else:
-                        hint = {"fp32": "f32", "bf16": "bf16"}[precision]
-                        ov_model, kind = read_ov_model(spec.onnx, net_size), f"OpenVINO {hint} hint"
-                    m = OpenVinoPath(ov_model, hint, fp32, threads)
-                except ImportError as e:
-                    log(f"OpenVINO {precision}: skipped ({e})")
-                    continue
-                except Exception as e:
-                    log(f"OpenVINO {precision}: failed: {type(e).__name__}: {e}")
-                    continue
-                add(
-                    f"OpenVINO {precision}",
-                    "openvino",
-                    precision,
-                    kind,
-                    lambda m=m, xin=xin: m.run(xin),
-                    m.predict,
-                    m,
-                    hint=hint,
-                    convert_s=time.perf_counter() - t0,
-                )
-    return paths, info
+            if precision == "int8":
+                n = len(self.calib_frames)
+                ov_model, hint = shared_core().read_model(str(model_file)), "bf16"
+                kind = f"OpenVINO NNCF int8 ({n} calibration frames, the rest bf16)"
+            else:
+                hint = {"fp32": "f32", "bf16": "bf16"}[precision]
+                ov_model, kind = read_ov_model(self.spec.onnx, self.net_size), f"OpenVINO {hint} hint"
+            m = OpenVinoPath(ov_model, hint, self.fp32, self.threads)
+        except Exception as e:
+            self.log(f"OpenVINO {precision}: failed: {type(e).__name__}: {e}")
+            return
+        xin, _ = self.fp32.prepare(self.frame)
+        run = lambda m=m, xin=xin: m.run(xin)  # noqa: E731
+        self.add(
+            "openvino",
+            f"OpenVINO {precision}",
+            precision,
+            kind,
+            run,
+            m.predict,
+            m,
+            hint=hint,
+            convert_s=time.perf_counter() - t0,
+        )
+
+
+def _has_openvino(log) -> bool:
+    try:
+        import openvino  # noqa: F401
+    except ImportError:
+        log("OpenVINO paths skipped: openvino is not installed (pip install openvino nncf)")
+        return False
+    return True
 
 
 def reference_path(label, net, frame, like, weights="random") -> BenchPath:
