@@ -63,7 +63,9 @@ the end is recorded.
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
+import shutil
 import statistics
 import sys
 import tempfile
@@ -542,7 +544,11 @@ def main(argv=None) -> int:
         main_net, weights = trained, "trained"
     else:
         main_net, weights = build_model(args.model).eval(), "random"
-    workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="deploy_bench_"))
+    if args.workdir:
+        workdir = Path(args.workdir)
+    else:  # hundreds of MB of ONNX and IR files at depthnet_b4: gone when the bench ends
+        workdir = Path(tempfile.mkdtemp(prefix="deploy_bench_"))
+        atexit.register(shutil.rmtree, workdir, ignore_errors=True)
     workdir.mkdir(parents=True, exist_ok=True)
 
     frame = sample_frames(1, args.height, args.width, seed=123, split="test")[0]

@@ -178,6 +178,8 @@ def test_deploy_bench_quick_at_a_tiny_size(tmp_path, capsys):
     for stage in range(1, 6):
         assert f"stage {stage}/5" in printed
     assert "load " in printed and "done in" in printed
+    assert "quantised glpdepth_b0 nncf in" in printed  # in the background, while the float paths were built
+    assert "ort_static in" in printed and "0 warm-up + 1 timed rounds" in printed
     result = json.loads(out.read_text())
     assert result["quick"] and result["size"] == [64, 96]
     paths = result["paths"]
@@ -189,7 +191,13 @@ def test_deploy_bench_quick_at_a_tiny_size(tmp_path, capsys):
         assert {r["weights"] for r in mine} == {weights}
         kinds = {(r["backend"], r["precision"]) for r in mine}
         assert {("pytorch", "fp32"), ("onnxruntime", "fp32"), ("openvino", "fp32")} <= kinds
-        assert {("onnxruntime", "int8"), ("openvino", "int8")} <= kinds
+        # --quick: NNCF int8 on both, ONNX Runtime static QDQ on the swept model only
+        int8 = (
+            {("onnxruntime", "int8"), ("openvino", "int8")}
+            if weights == "trained"
+            else {("openvino", "int8")}
+        )
+        assert int8 <= kinds and (("onnxruntime", "int8") in kinds) == (weights == "trained")
         auto = [r for r in mine if r.get("auto")]
         assert len(auto) == 1, model
     main_auto = next(r for r in paths.values() if r.get("auto") and r["model"] == "glpdepth_b0")
@@ -298,3 +306,46 @@ def test_train_step_bench_shows_its_childs_error(capsys):
     assert _load("train_step").main([*argv, "--warmup", "0"]) == 1
     err = capsys.readouterr().err
     assert "nope_b0 fp32: FAILED, exit status 1" in err and "unknown model name 'nope_b0'" in err
+
+
+def test_deploy_bench_quantiser_runs_both_kinds_in_children_and_names_a_failure(tmp_path):
+    """bench/int8_jobs.py: two real quantisations of a tiny exported depthnet_b0 run side by
+    side in child processes (ONNX Runtime static QDQ, NNCF), each result loads in its runtime
+    and has int8 in it; a job on a file that is no model fails with the quantiser named."""
+    pytest.importorskip("openvino")
+    pytest.importorskip("nncf")
+    import numpy as np
+    import onnx
+    import torch
+
+    from depthnet.export.exporter import export_onnx
+    from depthnet.models import build_model
+
+    _load("deploy")  # puts bench/ on sys.path
+    jobs = _load("int8_jobs")
+    torch.manual_seed(0)
+    src = tmp_path / "tiny.onnx"
+    export_onnx(build_model("depthnet_b0", decoder_channels=16).eval(), src)
+    inputs = [np.random.default_rng(i).random((1, 3, 64, 96), dtype=np.float32) for i in range(2)]
+    q = jobs.Quantiser(jobs=2)
+    try:
+        q.submit("ort_static", src, (64, 96), inputs, ["MatMul", "Conv"])
+        q.submit("nncf", src, (64, 96), inputs)
+        bad = tmp_path / "bad.onnx"
+        bad.write_text("not a model")
+        q.submit("nncf", bad, (64, 96), inputs)
+        ort_file, ort_s = q.result("ort_static", src, (64, 96))
+        nncf_file, nncf_s = q.result("nncf", src, (64, 96))
+        with pytest.raises(RuntimeError, match="OpenVINO NNCF int8 quantisation failed"):
+            q.result("nncf", bad, (64, 96))
+        with pytest.raises(ValueError, match="unknown int8 kind"):
+            q.submit("fp8", src, (64, 96), inputs)
+    finally:
+        q.close()
+    assert ort_s > 0 and nncf_s > 0
+    assert any(n.op_type == "QuantizeLinear" for n in onnx.load(str(ort_file)).graph.node)
+    import openvino as ov
+
+    ops = {op.get_type_name() for op in ov.Core().read_model(str(nncf_file)).get_ops()}
+    assert "FakeQuantize" in ops
+    assert not list(tmp_path.glob("*.calib.npy"))  # the calibration inputs are removed
