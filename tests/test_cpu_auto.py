@@ -151,6 +151,28 @@ def test_resolve_counts_an_int8_variant_only_with_its_measured_error(tmp_path):
         auto.write_error_record(xml, {})
 
 
+def test_resolve_runs_the_accuracy_aware_variant_where_the_plain_one_costs_too_much(tmp_path):
+    """int8_nncf over 1 %, int8_nncf_acc within it: the accuracy-aware file runs; both within:
+    the plain one (it quantises more layers); an unknown variant name is refused."""
+    onnx = _fake_onnx(tmp_path)
+    f = features(ZEN2)
+    plain, acc = auto.variant_path(onnx, "openvino"), auto.variant_path(onnx, "openvino", "int8_nncf_acc")
+    assert (plain.name, acc.name) == ("m.int8_nncf.xml", "m.int8_nncf_acc.xml")
+    for xml in (plain, acc):
+        xml.write_text("<net/>")
+    auto.write_error_record(plain, {"abs_rel": 0.0147})
+    assert auto.resolve(onnx, features=f, installed=ALL).precision == "fp32"  # acc not measured yet
+    auto.write_error_record(acc, {"abs_rel": 0.0042})
+    r = auto.resolve(onnx, features=f, installed=ALL)
+    assert (r.backend, r.precision, r.path) == ("openvino", "int8", acc)
+    assert "m.int8_nncf_acc.xml: abs rel 0.42 %" in r.reason
+    assert auto.measured_int8(onnx) == {"openvino": 0.0042}
+    auto.write_error_record(plain, {"abs_rel": 0.006})
+    assert auto.resolve(onnx, features=f, installed=ALL).path == plain
+    with pytest.raises(ValueError, match="no int8 variant 'int8_fast'"):
+        auto.variant_path(onnx, "openvino", "int8_fast")
+
+
 def test_resolve_with_one_of_the_two_named(tmp_path, monkeypatch):
     monkeypatch.setattr(cpu, "_WARNED", set())
     onnx = _fake_onnx(tmp_path)

@@ -235,6 +235,9 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
         assert r["fake_quantize"] > 0 and r["nonfinite"] == 0
         assert math.isfinite(r["abs_rel"]) and r["abs_rel"] > 0 and 0 <= r["delta_1.25"] <= 1
         assert r["recommended"] == (r["abs_rel"] <= 0.01)
+        # each variant's error record, which `auto` reads (int8_nncf first, then int8_nncf_acc)
+        record = json.loads(Path(r["path"]).with_name(Path(r["path"]).stem + ".error.json").read_text())
+        assert record["abs_rel"] == pytest.approx(r["abs_rel"])
     table = format_nncf_table(results)
     assert "| int8_nncf | fp32 |" in table and "| int8_nncf_acc | fp32 |" in table
     # the IR keeps the metadata and runs through the loader on the OpenVINO backend

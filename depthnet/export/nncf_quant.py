@@ -187,9 +187,7 @@ def make_nncf_variants(
                 row["recommended"] = bool(row["abs_rel"] <= RECOMMENDED_MAX_ABS_REL and row["nonfinite"] == 0)
             results[f"{variant}+{precision}"] = row
         measured = [r for k, r in results.items() if k.startswith(f"{variant}+") and "abs_rel" in r]
-        if (
-            variant == "int8_nncf" and measured
-        ):  # the record `depthnet.runtime.auto` looks for: the worst hint's
+        if measured:  # the record `depthnet.runtime.auto` looks for: the worst hint's
             from depthnet.runtime.auto import write_error_record
 
             worst = max(measured, key=lambda r: r["abs_rel"])

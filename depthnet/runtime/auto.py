@@ -7,8 +7,11 @@ counts only with its error record, ``<variant stem>.error.json`` beside it (``{"
 0.004, ...}``, a fraction against the fp32 model, written by `write_error_record`: the NNCF
 quantiser and ``bench/deploy.py --ckpt`` write one), and only within `INT8_MAX_ABS_REL`.
 
-Variants looked for, next to ``model.onnx``: ``model.int8_nncf.xml`` (NNCF, OpenVINO) and
-``model.int8_static.onnx`` (static QDQ, ONNX Runtime).
+Variants looked for, next to ``model.onnx``, in this order per runtime: ``model.int8_nncf.xml``
+(NNCF post-training), then ``model.int8_nncf_acc.xml`` (NNCF accuracy-aware: the layers that
+cost accuracy stay floating point) for OpenVINO; ``model.int8_static.onnx`` (static QDQ) for
+ONNX Runtime. The first one measured within the bound runs: the plain variant quantises more
+layers, so where both are within 1 % it is the faster one.
 """
 
 from __future__ import annotations
@@ -22,7 +25,10 @@ from typing import Any
 from depthnet.runtime.cpu import AUTO, CpuFeatures, choose, detect, warn_emulated
 
 INT8_MAX_ABS_REL = 0.01  # 1 % abs rel against fp32
-INT8_VARIANTS = {"openvino": ("int8_nncf", ".xml"), "onnxruntime": ("int8_static", ".onnx")}
+INT8_VARIANTS = {  # runtime -> its int8 variants (name, suffix), in the order they are preferred
+    "openvino": (("int8_nncf", ".xml"), ("int8_nncf_acc", ".xml")),
+    "onnxruntime": (("int8_static", ".onnx"),),
+}
 
 
 def model_kind(path: str | Path) -> str:
@@ -36,11 +42,15 @@ def installed_backends() -> set[str]:
     return {"onnxruntime"} | {m for m in ("openvino", "torch") if importlib.util.find_spec(m) is not None}
 
 
-def variant_path(onnx_path: str | Path, backend: str) -> Path:
-    """``model.onnx`` -> the int8 variant `backend` runs (``model.int8_nncf.xml`` | ``model.int8_static.onnx``)."""
+def variant_path(onnx_path: str | Path, backend: str, name: str | None = None) -> Path:
+    """``model.onnx`` -> the int8 variant file of `backend` (its first: ``model.int8_nncf.xml``
+    | ``model.int8_static.onnx``), or the one called `name` (``int8_nncf_acc``)."""
     onnx_path = Path(onnx_path)
-    name, suffix = INT8_VARIANTS[backend]
-    return onnx_path.with_name(f"{onnx_path.stem}.{name}{suffix}")
+    variants = dict(INT8_VARIANTS[backend])
+    name = name or next(iter(variants))
+    if name not in variants:
+        raise ValueError(f"{backend} has no int8 variant {name!r}; expected one of {list(variants)}")
+    return onnx_path.with_name(f"{onnx_path.stem}.{name}{variants[name]}")
 
 
 def error_record_path(variant: str | Path) -> Path:
@@ -57,22 +67,31 @@ def write_error_record(variant: str | Path, errors: dict[str, Any], **extra: Any
     return path
 
 
-def measured_int8(onnx_path: str | Path) -> dict[str, float]:
-    """Backend -> abs rel of the int8 variants beside `onnx_path` whose error was measured and is
-    within `INT8_MAX_ABS_REL` (a variant without a readable record is not counted)."""
+def measured_int8_files(onnx_path: str | Path) -> dict[str, tuple[Path, float]]:
+    """Backend -> (file, abs rel) of the first int8 variant beside `onnx_path` (in the order of
+    `INT8_VARIANTS`) whose error was measured and is within `INT8_MAX_ABS_REL`; a variant
+    without a readable record is not counted."""
     out = {}
-    for backend in INT8_VARIANTS:
-        variant = variant_path(onnx_path, backend)
-        record = error_record_path(variant)
-        if not (variant.is_file() and record.is_file()):
-            continue
-        try:
-            abs_rel = float(json.loads(record.read_text())["abs_rel"])
-        except (OSError, ValueError, KeyError, TypeError):
-            continue
-        if 0 <= abs_rel <= INT8_MAX_ABS_REL:
-            out[backend] = abs_rel
+    for backend, variants in INT8_VARIANTS.items():
+        for name, _ in variants:
+            variant = variant_path(onnx_path, backend, name)
+            record = error_record_path(variant)
+            if not (variant.is_file() and record.is_file()):
+                continue
+            try:
+                abs_rel = float(json.loads(record.read_text())["abs_rel"])
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+            if 0 <= abs_rel <= INT8_MAX_ABS_REL:
+                out[backend] = (variant, abs_rel)
+                break
     return out
+
+
+def measured_int8(onnx_path: str | Path) -> dict[str, float]:
+    """Backend -> abs rel of the int8 variant `auto` would run beside `onnx_path` (see
+    `measured_int8_files`)."""
+    return {backend: abs_rel for backend, (_, abs_rel) in measured_int8_files(onnx_path).items()}
 
 
 @dataclass
@@ -139,7 +158,8 @@ def resolve(
         return Resolved(b, p, path, p, "as asked", False, False)
     features = features or detect()
     installed = installed_backends() if installed is None else set(installed)
-    int8 = measured_int8(path) if kind == "onnx" else {}
+    files = measured_int8_files(path) if kind == "onnx" else {}
+    int8 = {b: abs_rel for b, (_, abs_rel) in files.items()}
     if auto_b and auto_p:
         c = choose(features, installed, kind, set(int8))
         b, p, reason = c
@@ -165,12 +185,13 @@ def resolve(
             b = "openvino" if kind == "openvino_ir" else "torch"
         reason = f"{features.class_label}: {b} for precision {p} (as asked)"
     if p == "int8" and kind == "onnx":
+        variant = files[b][0] if b in files else variant_path(path, b)
         return Resolved(
             b,
             "int8",
-            variant_path(path, b),
+            variant,
             _float_hint(features) if b == "openvino" else "fp32",
-            f"{reason}; abs rel {100 * int8.get(b, float('nan')):.2f} % vs fp32",
+            f"{reason}; {variant.name}: abs rel {100 * int8.get(b, float('nan')):.2f} % vs fp32",
             auto_b,
             auto_p,
         )
