@@ -349,3 +349,57 @@ def test_deploy_bench_quantiser_runs_both_kinds_in_children_and_names_a_failure(
     ops = {op.get_type_name() for op in ov.Core().read_model(str(nncf_file)).get_ops()}
     assert "FakeQuantize" in ops
     assert not list(tmp_path.glob("*.calib.npy"))  # the calibration inputs are removed
+
+
+def test_int8_variants_bench_times_the_variants_beside_a_model(tmp_path, capsys):
+    """bench/int8_variants.py on a tiny exported depthnet_b0 with a real NNCF variant (and its
+    error record) beside it: every float path and the variant timed, the error from the record,
+    exactly one path marked auto; a file that is not ONNX is refused with exit 2."""
+    pytest.importorskip("openvino")
+    pytest.importorskip("nncf")
+    import torch
+
+    from depthnet.export.exporter import export_onnx
+    from depthnet.export.nncf_quant import make_nncf_variants
+    from depthnet.export.variants import sample_frames
+    from depthnet.models import build_model
+
+    torch.manual_seed(0)
+    src = tmp_path / "tiny.onnx"
+    export_onnx(build_model("depthnet_b0", decoder_channels=16).eval(), src)
+    made = make_nncf_variants(
+        src,
+        ["int8_nncf"],
+        calibration_frames=sample_frames(2, 64, 96, seed=0, split="train"),
+        eval_frames=sample_frames(1, 64, 96, seed=0, split="test"),
+    )
+    bench = _load("int8_variants")
+    out = tmp_path / "variants.json"
+    argv = [
+        str(src),
+        "--size",
+        "64",
+        "96",
+        "--runs",
+        "2",
+        "--warmup",
+        "0",
+        "--pause",
+        "0",
+        "--json",
+        str(out),
+    ]
+    assert bench.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "| OpenVINO int8_nncf" in printed and "vs fastest float" in printed
+    result = json.loads(out.read_text())
+    rows = result["paths"]
+    assert {"ORT fp32", "OpenVINO fp32"} <= set(rows)
+    int8 = next(r for k, r in rows.items() if k.startswith("OpenVINO int8_nncf"))
+    assert int8["file"].endswith("tiny.int8_nncf.xml") and len(int8["times_ms"]) == 2
+    assert int8["abs_rel"] == pytest.approx(made["int8_nncf+fp32"]["abs_rel"])
+    assert sum(r["auto"] for r in rows.values()) == 1
+    auto_row = next(r for r in rows.values() if r["auto"])
+    assert (auto_row["precision"] == "int8") == (result["auto"]["precision"] == "int8")
+    assert bench.main([str(tmp_path / "model.pt")]) == 2
+    assert "not an ONNX file" in capsys.readouterr().err
