@@ -10,8 +10,10 @@ for next to it that exists (``model.int8_nncf.xml`` and ``model.int8_nncf_acc.xm
 their float layers at the CPU's float precision; ``model.int8_static.onnx`` in ONNX Runtime).
 Each int8 variant's error is the one of its record (``<variant>.error.json``, written when it was
 quantised and measured: `python -m depthnet.export.nncf_quant`, `depthnet export`); a variant
-without a record is timed but has no error. The table gives each path's median, its speed-up
-over the fastest float path of the same run, the error, and the path `auto` runs.
+without a record is timed but has no error, nor has an OpenVINO float path (the error column
+is the int8 variants' against the fp32 model in ONNX Runtime, the reference). The table gives
+each path's median, its speed-up over the fastest float path of the same run, the error, and
+the path `auto` runs.
 """
 
 from __future__ import annotations
@@ -72,7 +74,9 @@ def paths_of(model: Path, size, threads, features) -> dict[str, dict]:
             "run": lambda m=m, x=x: m.run(x),
         }
 
-    add("ORT fp32", "onnxruntime", "fp32", OnnxDepthModel(model, threads=threads), model, 0.0)
+    add(
+        "ORT fp32", "onnxruntime", "fp32", OnnxDepthModel(model, threads=threads), model, 0.0
+    )  # the reference
     static = variant_path(model, "onnxruntime")
     if static.is_file():
         add(
@@ -87,7 +91,7 @@ def paths_of(model: Path, size, threads, features) -> dict[str, dict]:
         float_hints = ["fp32", "bf16"] if features.native_bf16 else ["fp32"]
         for hint in float_hints:
             m = OpenVinoDepthModel(model, hint, size=size, cache=False, threads=threads)
-            add(f"OpenVINO {hint}", "openvino", hint, m, model, 0.0)
+            add(f"OpenVINO {hint}", "openvino", hint, m, model, None)  # float: its error is not measured here
         for name, _ in INT8_VARIANTS["openvino"]:
             xml = variant_path(model, "openvino", name)
             if xml.is_file():
