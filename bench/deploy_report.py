@@ -175,8 +175,9 @@ def int8_target(mine: dict[str, dict], cpu: dict) -> list[str]:
     sp = rb["median_ms"] / r8["median_ms"]
     met = ok and sp >= INT8_SPEEDUP
     weights = "" if r8["weights"] == "trained" else " (random weights: the error says nothing; --ckpt)"
+    shown = f"{sp:.3f}" if f"{sp:.2f}" == f"{INT8_SPEEDUP:.2f}" else f"{sp:.2f}"  # no "1.50x: missed"
     return [
-        f"int8 target: {k8}, {sp:.2f}x faster than the fastest {versus} path {kb} (target >= {INT8_SPEEDUP:g}x), "
+        f"int8 target: {k8}, {shown}x faster than the fastest {versus} path {kb} (target >= {INT8_SPEEDUP:g}x), "
         f"abs rel {100 * r8['abs_rel']:.3f} % (<= 1 %){weights}: {'met' if met else 'missed'}"
     ]
 
