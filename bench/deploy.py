@@ -552,17 +552,7 @@ def main(argv=None) -> int:
     workdir.mkdir(parents=True, exist_ok=True)
 
     frame = sample_frames(1, args.height, args.width, seed=123, split="test")[0]
-    built = []  # BenchPath
-    glpn, note = (None, None) if args.no_glpn else glpn_reference()
-    if glpn is not None:
-        built.append(reference_path(BASELINE_PATH, glpn, frame, main_net))
-        results["notes"].append(note)
-    if args.reference_model:
-        built.append(
-            reference_path(
-                f"{args.reference_model} eager", build_model(args.reference_model).eval(), frame, main_net
-            )
-        )
+    built = []  # BenchPath: the references of other architectures first, then each combo's
     combos = {}
     quantiser = Quantiser(jobs=2)  # int8 models quantised while the float paths are built
     try:
@@ -570,6 +560,13 @@ def main(argv=None) -> int:
         for spec, is_main in _combos(args, main_net, weights, workdir, log, trained):
             builds.append((ComboBuild(spec, threads, log), is_main))
             builds[-1][0].start(quantiser)
+        glpn, note = (None, None) if args.no_glpn else glpn_reference()
+        if glpn is not None:
+            built.append(reference_path(BASELINE_PATH, glpn, frame, main_net))
+            results["notes"].append(note)
+        if args.reference_model:
+            net = build_model(args.reference_model).eval()
+            built.append(reference_path(f"{args.reference_model} eager", net, frame, main_net))
         for build, _ in builds:
             build.floats()
         for build, is_main in builds:
