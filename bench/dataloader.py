@@ -39,6 +39,7 @@ from torch.utils.data import DataLoader
 
 from depthnet.data import build_dataset
 from depthnet.data.fixtures import write_bts_layout
+from depthnet.runtime.cpu import detect
 from depthnet.synthetic import frame_seed, render_scene, texture_bank
 
 REPO = Path(__file__).resolve().parents[1]
@@ -222,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
         f"(loaders: 1 thread per process; model step: {torch.get_num_threads()} intra-op threads)",
         flush=True,
     )
+    print(f"cpu: {detect(import_torch=True).describe()}", flush=True)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # what every DataLoader worker uses
     rows = bench_nyu_layout(args.frames, args.workers, args.batch_size, args.epochs)

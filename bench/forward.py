@@ -20,6 +20,7 @@ import torch
 
 from depthnet.models import build_model, count_flops, count_parameters
 from depthnet.models.reference import glpn_b4
+from depthnet.runtime.cpu import detect
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchargs.py, also when loaded by path
 from benchargs import count, side  # noqa: E402
@@ -54,6 +55,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    print(f"cpu: {detect(import_torch=True).describe()}", flush=True)
     torch.manual_seed(0)
     x = torch.randn(1, 3, args.height, args.width, device=args.device)
     rows = []

@@ -30,6 +30,7 @@ from deploy_paths import cpu_name  # noqa: E402
 
 from depthnet.follow import tracker as trk  # noqa: E402
 from depthnet.follow.types import Detection  # noqa: E402
+from depthnet.runtime.cpu import detect  # noqa: E402
 
 H, W = 480, 640
 
@@ -100,6 +101,7 @@ def main(argv=None) -> int:
         f"CPU: {cpu_name()}, {os.cpu_count()} logical CPUs; load average {load[0]:.2f} {load[1]:.2f} "
         f"{load[2]:.2f}; solver: {solver}"
     )
+    print(f"cpu: {detect().describe()}")
     frame = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
     rows = []
     print(f"{'boxes':>5}  {'appearance':>10}  {'ms/frame':>9}  {'p99 ms':>8}")
@@ -113,6 +115,7 @@ def main(argv=None) -> int:
     if args.json:
         doc = {
             "cpu": cpu_name(),
+            "cpu_features": detect().to_dict(),
             "logical_cpus": os.cpu_count(),
             "load": load,
             "solver": solver,
