@@ -15,8 +15,10 @@ One frame of the closed-loop simulation (`depthnet.sim`: a room with a pedestria
   file, static at the frame size, ``--precision`` fp32 or bf16; ``--backend torch``:
   `TorchDepthModel` in ``--precision``);
 - ``readout``: the 17-point distance, D_XY and the bearing of the pedestrian's box;
+- ``obstacles``: the safety supervisor's obstacle scan of the depth map
+  (`depthnet.follow.obstacles.obstacle_points`, the pedestrian's box excluded);
 - ``control``: one `TrackingController` step;
-- ``loop``: the four in sequence, as one control step runs them.
+- ``loop``: the five in sequence, as one supervised control step runs them.
 
 Every network is randomly initialised (latency does not depend on the weights; no accuracy is
 measured). No detector weights ship, so without ``--detector`` the detector is a stand-in built
@@ -59,6 +61,7 @@ from depthnet.drone.base import open_drone
 from depthnet.export.exporter import export_onnx
 from depthnet.follow.controller import ControllerConfig, TrackingController
 from depthnet.follow.measure import measure_boxes
+from depthnet.follow.obstacles import obstacle_points
 from depthnet.follow.safety import SafetyConfig
 from depthnet.follow.types import Detection
 from depthnet.models import build_model, count_flops
@@ -77,7 +80,7 @@ from deploy_paths import cpu_name  # noqa: E402
 
 from depthnet.runtime.cpu import detect  # noqa: E402
 
-STAGES = ("detector", "depth", "readout", "control", "loop")
+STAGES = ("detector", "depth", "readout", "obstacles", "control", "loop")
 DEPTH_RATES = ("every", "newest")
 RATES = ("detector_hz", "depth_hz", "control_hz", "setpoint_hz")
 
@@ -187,6 +190,10 @@ def bench_model(
     def readout():
         return measure_boxes(state["depth"], [det], focal=fx, readout=cfg.readout, pitch_down_deg=pitch)
 
+    def obstacles():
+        band = SafetyConfig().obstacle_band  # the supervisor's default, as the ground station scans
+        return obstacle_points(state["depth"], fx, pitch_down_deg=pitch, exclude=[det.box], band=band)
+
     def control():
         state["t"] += cfg.control_period_s
         return controller.step(state["t"], pose, state["m"])
@@ -197,12 +204,14 @@ def bench_model(
         detector.detect(frame)
         state["depth"] = model.predict(frame)
         state["m"] = readout()
+        obstacles()
         control()
 
     calls = {
         "detector": lambda: detector.detect(frame),
         "depth": lambda: model.predict(frame),
         "readout": readout,
+        "obstacles": obstacles,
         "control": control,
         "loop": loop,
     }
@@ -217,7 +226,7 @@ def bench_model(
         "loop_hz": 1e3 / med["loop"],
         "depth_hz": 1e3 / med["depth"],
         "loop_over_depth": med["loop"] / med["depth"],
-        "share_of_stages": {s: med[s] / sum(med[x] for x in STAGES[:4]) for s in STAGES[:4]},
+        "share_of_stages": {s: med[s] / sum(med[x] for x in STAGES[:-1]) for s in STAGES[:-1]},
         "providers": list(getattr(model, "providers", [])),
     }
 
@@ -300,14 +309,14 @@ def rates_markdown(rows: list[dict]) -> str:
 
 def markdown(rows: list[dict], note: str) -> str:
     lines = [
-        "| model | detector ms | depth ms | read-out ms | control ms | loop ms | loop Hz | depth alone Hz | loop / depth |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| model | detector ms | depth ms | read-out ms | obstacles ms | control ms | loop ms | loop Hz | depth alone Hz | loop / depth |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         m = r["median_ms"]
         lines.append(
             f"| {r['model']} ({r['backend']} {r['precision']}) | {m['detector']:.1f} | {m['depth']:.1f} | {m['readout']:.3f} | "
-            f"{m['control']:.3f} | {m['loop']:.1f} | {r['loop_hz']:.2f} | {r['depth_hz']:.2f} | {r['loop_over_depth']:.2f} |"
+            f"{m['obstacles']:.2f} | {m['control']:.3f} | {m['loop']:.1f} | {r['loop_hz']:.2f} | {r['depth_hz']:.2f} | {r['loop_over_depth']:.2f} |"
         )
     rates = rates_markdown(rows) if any(r.get("rates") for r in rows) else ""
     return "\n".join(lines) + "\n\n" + (rates + "\n" if rates else "") + f"{note}\n"
@@ -384,7 +393,7 @@ def main(argv=None) -> int:
                 m = row["median_ms"]
                 log(
                     f"{name} ({backend} {precision}): detector {m['detector']:.1f} ms, depth {m['depth']:.1f} ms, "
-                    f"read-out {m['readout']:.3f} ms, control {m['control']:.3f} ms -> loop {m['loop']:.1f} ms "
+                    f"read-out {m['readout']:.3f} ms, obstacles {m['obstacles']:.2f} ms, control {m['control']:.3f} ms -> loop {m['loop']:.1f} ms "
                     f"({row['loop_hz']:.2f} Hz; depth alone {row['depth_hz']:.2f} Hz; loop/depth {row['loop_over_depth']:.2f})"
                 )
                 row["rates"] = []

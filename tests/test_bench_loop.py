@@ -32,7 +32,7 @@ def test_loop_bench_times_every_stage(tmp_path):
     result = json.loads(out.read_text())
     (row,) = result["rows"]
     assert row["model"] == "depthnet_b0" and result["size"] == [64, 96]
-    assert set(row["median_ms"]) == {"detector", "depth", "readout", "control", "loop"}
+    assert set(row["median_ms"]) == {"detector", "depth", "readout", "obstacles", "control", "loop"}
     assert all(math.isfinite(v) and v > 0 for v in row["median_ms"].values())
     assert row["loop_hz"] == pytest.approx(1e3 / row["median_ms"]["loop"])
     assert row["loop_over_depth"] == pytest.approx(row["median_ms"]["loop"] / row["median_ms"]["depth"])

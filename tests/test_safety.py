@@ -103,6 +103,7 @@ def test_follow_core_modules_import_no_framework():
         assert {m.split(".")[0] for m in mods} <= {
             "__future__",
             "math",
+            "functools",
             "collections",
             "dataclasses",
             "typing",
@@ -213,6 +214,31 @@ def test_obstacle_points_from_a_depth_map_mask_the_target_and_the_floor():
     assert len(everything[np.hypot(everything[:, 0], everything[:, 1]) < 1.5]) > len(near) - 1
     assert half_fov(w, f) == pytest.approx(math.atan(0.5))
     assert to_map(np.array([[1.0, 0.0]]), (1.0, 2.0, math.pi / 2)) == pytest.approx(np.array([[1.0, 3.0]]))
+
+
+def test_obstacle_points_skip_invalid_depths_and_follow_the_geometry_of_each_call():
+    """NaN, inf, zero and negative depths are never obstacles (and raise no warning); the
+    per-geometry rays are kept per (size, focal, pitch): a second size or pitch gets its own."""
+    import warnings
+
+    h, w, f = 40, 64, 60.0
+    depth = np.full((h, w), np.nan)
+    depth[:, :8] = np.inf
+    depth[:, 8:16] = 0.0
+    depth[:, 16:24] = -2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert obstacle_points(depth, f, band=0.5).shape == (0, 2)
+        depth[20, 40] = 2.0  # one valid pixel on the centre row: 2 m ahead, (40 - 32) / 60 x 2 m right
+        (x, y), *_ = obstacle_points(depth, f, band=0.5)
+    assert x == pytest.approx(2.0) and y == pytest.approx(-2.0 * 8 / 60)
+    # the same depth seen pitched 30 degrees down: the centre-row pixel is 1 m below the camera
+    assert obstacle_points(depth, f, pitch_down_deg=30.0, band=0.5).shape == (0, 2)
+    assert obstacle_points(depth, f, pitch_down_deg=30.0, band=1.1)[0, 0] == pytest.approx(
+        2.0 * math.cos(math.pi / 6)
+    )
+    wide = np.full((h, 2 * w), 3.0)  # another size in the same process: its own rays
+    assert obstacle_points(wide, f, band=0.5, sectors=4).shape == (4, 2)
 
 
 # ----------------------------------------------------------------------------- actions

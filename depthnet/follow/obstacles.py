@@ -15,6 +15,7 @@ goes where the camera cannot see (`depthnet.follow.safety`).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -28,6 +29,22 @@ def half_fov(width: int, focal: float) -> float:
     return bearing_rad((0.0, 0.0, 0.0, 0.0), width, focal)  # the bearing of the left edge
 
 
+@functools.lru_cache(maxsize=8)
+def _geometry(h: int, w: int, focal: float, pitch_rad: float):
+    """Per image geometry, computed once per (size, focal, pitch): the pixel's ``right`` per unit
+    depth (per column), ``forward`` and ``|down|`` per unit depth (per row) and its horizontal
+    range per unit depth (H x W); read-only arrays."""
+    xn = (np.arange(w, dtype=np.float64) - w / 2.0) / focal  # right
+    yn = (np.arange(h, dtype=np.float64) - h / 2.0) / focal  # down
+    # camera (right, down, forward) -> level (right, down, forward-horizontal) by the pitch
+    forward = math.cos(pitch_rad) - yn * math.sin(pitch_rad)
+    down = np.abs(yn * math.cos(pitch_rad) + math.sin(pitch_rad))
+    reach = np.hypot(forward[:, None], xn[None, :])
+    for a in (xn, forward, down, reach):
+        a.setflags(write=False)
+    return xn, forward, down, reach
+
+
 def obstacle_points(
     depth: np.ndarray,
     focal: float,
@@ -39,23 +56,19 @@ def obstacle_points(
     sectors: int = 32,
 ) -> np.ndarray:
     """(N, 2) body-frame points (x forward, y left): per sector of image columns the nearest
-    obstacle point within ``max_range`` (module docstring); sectors without one are left out."""
+    obstacle point within ``max_range`` (module docstring); sectors without one are left out.
+    Each point is the pixel's depth times its ray (`_geometry`), so a frame costs a few
+    element-wise passes over the map."""
     d = np.asarray(depth, dtype=np.float64)
     h, w = d.shape
-    f = float(focal)
-    th = math.radians(float(pitch_down_deg))
-    xn = (np.arange(w, dtype=np.float64) - w / 2.0) / f  # right
-    yn = (np.arange(h, dtype=np.float64) - h / 2.0) / f  # down
-    # camera (right, down, forward) -> level (right, down, forward-horizontal) by the pitch
-    forward = d * (math.cos(th) - yn[:, None] * math.sin(th))
-    down = d * (yn[:, None] * math.cos(th) + math.sin(th))
-    right = d * xn[None, :]
-    rng = np.hypot(forward, right)
-    ok = np.isfinite(d) & (d > 0) & (np.abs(down) <= band) & (rng <= max_range) & (forward > 0)
+    xn, forward, down, reach = _geometry(h, w, float(focal), math.radians(float(pitch_down_deg)))
+    with np.errstate(invalid="ignore"):  # inf x 0 on the centre column / horizon row: NaN, not kept
+        rng = d * reach
+        ok = (d > 0) & (d * down[:, None] <= band) & (rng <= max_range) & (forward > 0)[:, None]
     for box in exclude:
         x1, y1, x2, y2 = (int(round(float(v))) for v in box)
         ok[max(0, y1) : max(0, y2), max(0, x1) : max(0, x2)] = False
-    rng = np.where(ok, rng, np.inf)
+    rng[~ok] = np.inf  # NaN and inf depths fail the tests above
     rows = np.argmin(rng, axis=0)  # nearest row per column
     cols = np.arange(w)
     near = rng[rows, cols]
@@ -64,7 +77,7 @@ def obstacle_points(
         c = group[np.argmin(near[group])]
         if np.isfinite(near[c]):
             r = rows[c]
-            points.append((forward[r, c], -right[r, c]))
+            points.append((d[r, c] * forward[r], -d[r, c] * xn[c]))
     return np.asarray(points, dtype=np.float64).reshape(-1, 2)
 
 
