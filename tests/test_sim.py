@@ -245,6 +245,36 @@ def test_depth_model_path_runs_with_a_random_network(tmp_path):
     assert any(r["mode"] == "TRACK" and r["estimate_m"] is not None for r in trace)
 
 
+def test_depth_model_runs_the_network_at_the_cameras_frame_size(tmp_path):
+    """An exported model in the simulator runs at the camera's frame size on every backend
+    (not resized to OpenVINO's default static 480x640: a network's metric depth holds for the
+    input scale it was trained at): the simulator's depth equals ONNX Runtime's on the frame
+    as it is."""
+    pytest.importorskip("torch")
+    pytest.importorskip("openvino")
+    import numpy as np
+    import torch
+
+    from depthnet.export.exporter import export_onnx
+    from depthnet.models import build_model
+    from depthnet.runtime.onnx_runtime import OnnxDepthModel
+    from depthnet.sim.cli import depth_source
+
+    torch.manual_seed(0)
+    onnx = tmp_path / "b0.onnx"
+    export_onnx(build_model("depthnet_b0", decoder_channels=16).eval(), onnx)
+    frame = np.random.default_rng(0).integers(0, 256, (64, 96, 3), dtype=np.uint8)
+    reference = OnnxDepthModel(onnx).predict(frame)
+    for backend in ("openvino", "onnxruntime"):
+        cfg = compose_cfg(["depth=model", f"model_path={onnx}", f"backend={backend}", "precision=fp32"])
+        depth = depth_source(cfg)
+        got = depth(frame, None)
+        assert got.shape == (64, 96)
+        assert np.abs(got - reference).max() <= 1e-3 * float(reference.max()), backend
+        if backend == "openvino":
+            assert depth.model.static_size == (64, 96)
+
+
 def test_depth_model_without_a_path_is_refused(tmp_path):
     with pytest.raises(ValueError, match="model_path=PATH"):
         simulate(tmp_path, "depth=model")

@@ -86,6 +86,7 @@ def depth_source(cfg: Any):
         threads=cfg.threads,
         precision=cfg.get("precision", "auto"),
         backend=cfg.get("backend", "auto"),
+        size=None,  # OpenVINO: compiled for the camera's own frame size, as the ground station does
     )
     if model.choice is not None:
         print(f"[simulate] depth model: {model.choice.line()}")
