@@ -16,20 +16,28 @@ applies sigmoid x max_depth. All resampling sizes come from tensor shapes at run
 graph exports to ONNX with dynamic height and width.
 
 `DECODERS` names them for `ModelConfig.arch`: adding a decoder is one builder function
-``(encoder channels, config) -> module`` and one line there.
+``(encoder channels, settings) -> module`` and one line there; the settings are any object
+with the `DecoderSettings` fields (`depthnet.models.config.ModelConfig` is one), so this module
+needs nothing from the config module that names its decoders.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-if TYPE_CHECKING:  # the config module imports this one for DECODERS
-    from depthnet.models.config import ModelConfig
+
+class DecoderSettings(Protocol):
+    """The fields of a model config that the decoder builders read."""
+
+    decoder_channels: int
+    aspp_channels: int
+    aspp_rates: Sequence[int]
+    head_stride: int
 
 
 def upsample2x(x: torch.Tensor) -> torch.Tensor:
@@ -207,20 +215,20 @@ class ASPPSimpleGateDecoder(nn.Module):
         return self.head(upsample2x(upsample2x(out)))
 
 
-def depthnet_decoder(channels: Sequence[int], config: ModelConfig) -> nn.Module:
+def depthnet_decoder(channels: Sequence[int], config: DecoderSettings) -> nn.Module:
     """The paper's ASPP + SimpleGate decoder."""
     return ASPPSimpleGateDecoder(
         channels, config.decoder_channels, config.aspp_channels, config.aspp_rates, config.head_stride
     )
 
 
-def glpdepth_decoder(channels: Sequence[int], config: ModelConfig) -> nn.Module:
+def glpdepth_decoder(channels: Sequence[int], config: DecoderSettings) -> nn.Module:
     """GLPDepth's decoder (the baseline)."""
     return GLPDecoder(channels, config.decoder_channels)
 
 
 #: ``ModelConfig.arch`` -> builder(encoder channels, config) of the decoder.
-DECODERS: dict[str, Callable[[Sequence[int], ModelConfig], nn.Module]] = {
+DECODERS: dict[str, Callable[[Sequence[int], DecoderSettings], nn.Module]] = {
     "depthnet": depthnet_decoder,
     "glpdepth": glpdepth_decoder,
 }
