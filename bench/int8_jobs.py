@@ -26,11 +26,12 @@ _NNCF_CHILD = """
 import sys
 import time
 import nncf, numpy as np, openvino as ov
+from depthnet.export.nncf_quant import nncf_options
 onnx, h, w, npy, xml = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5]
 m = ov.Core().read_model(onnx)
 m.reshape({m.input(0): ov.PartialShape([1, 3, h, w])})
 calib = list(np.load(npy))
-q = nncf.quantize(m, nncf.Dataset(calib), subset_size=len(calib), model_type=nncf.ModelType.TRANSFORMER)
+q = nncf.quantize(m, nncf.Dataset(calib), **nncf_options(m, len(calib)))
 ov.save_model(q, xml)
 """
 

@@ -310,8 +310,8 @@ def test_train_step_bench_shows_its_childs_error(capsys):
 
 def test_deploy_bench_quantiser_runs_both_kinds_in_children_and_names_a_failure(tmp_path):
     """bench/int8_jobs.py: two real quantisations of a tiny exported depthnet_b0 run side by
-    side in child processes (ONNX Runtime static QDQ, NNCF), each result loads in its runtime
-    and has int8 in it; a job on a file that is no model fails with the quantiser named."""
+    side in child processes (ONNX Runtime static QDQ, NNCF with the package's options), each
+    result loads in its runtime and has int8 in it; a job on a file that is no model fails with the quantiser named."""
     pytest.importorskip("openvino")
     pytest.importorskip("nncf")
     import numpy as np
@@ -346,8 +346,14 @@ def test_deploy_bench_quantiser_runs_both_kinds_in_children_and_names_a_failure(
     assert any(n.op_type == "QuantizeLinear" for n in onnx.load(str(ort_file)).graph.node)
     import openvino as ov
 
-    ops = {op.get_type_name() for op in ov.Core().read_model(str(nncf_file)).get_ops()}
-    assert "FakeQuantize" in ops
+    from depthnet.export.nncf_quant import end_layers
+
+    ir = ov.Core().read_model(str(nncf_file))
+    assert "FakeQuantize" in {op.get_type_name() for op in ir.get_ops()}
+    # the package's recipe (depthnet.export.nncf_quant.nncf_options): the end layers stay float
+    by_name = {op.get_friendly_name(): op for op in ir.get_ordered_ops()}
+    for name in end_layers(ov.Core().read_model(str(src))):
+        assert by_name[name].input(0).get_source_output().get_node().get_type_name() != "FakeQuantize"
     assert not list(tmp_path.glob("*.calib.npy"))  # the calibration inputs are removed
 
 

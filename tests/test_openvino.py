@@ -252,6 +252,28 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
         make_nncf_variants(src, ["int4"], calibration_frames=frames(1, "train"))
 
 
+def quantised_inputs(ir_path, names) -> dict[str, bool]:
+    """For each named layer of an OpenVINO IR: whether its activation input comes from a FakeQuantize."""
+    ops = {op.get_friendly_name(): op for op in shared_core().read_model(str(ir_path)).get_ordered_ops()}
+    return {
+        n: ops[n].input(0).get_source_output().get_node().get_type_name() == "FakeQuantize" for n in names
+    }
+
+
+def test_nncf_int8_keeps_the_first_and_the_last_layer_floating_point(onnx_models, tmp_path):
+    pytest.importorskip("nncf")
+    from depthnet.export.nncf_quant import end_layers, quantize_nncf
+
+    plain, _ = onnx_models
+    ends = end_layers(shared_core().read_model(str(plain)))
+    assert len(ends) == 2 and "patch_embed1" in ends[0] and "/decoder/head/" in ends[1], ends
+    kept = quantize_nncf(plain, tmp_path / "kept.xml", frames(2, "train"))
+    every = quantize_nncf(plain, tmp_path / "every.xml", frames(2, "train"), float_ends=False)
+    assert quantised_inputs(kept["path"], ends) == dict.fromkeys(ends, False)
+    assert quantised_inputs(every["path"], ends) == dict.fromkeys(ends, True)
+    assert 0 < kept["fake_quantize"] < every["fake_quantize"]
+
+
 def test_nncf_cli_refuses_bad_counts(capsys):
     pytest.importorskip("nncf")
     from depthnet.export.nncf_quant import main

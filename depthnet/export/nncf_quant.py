@@ -2,14 +2,18 @@
 
     python -m depthnet.export.nncf_quant model.onnx [--variants int8_nncf int8_nncf_acc]
         [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 4] [--size 480 640]
-        [--max-drop 0.01] [--runtime-precisions fp32 bf16] [--json report.json]
+        [--max-drop 0.01] [--runtime-precisions fp32 bf16] [--quantize-ends] [--json report.json]
 
 Each variant is an OpenVINO IR next to the fp32 model (``model.int8_nncf.xml`` + ``.bin``) with
 the fp32 model's metadata and its own ``precision``; it runs on ``--backend openvino``:
 
 * ``int8_nncf``: `nncf.quantize` (post-training: activation ranges from calibration frames,
   int8 weights per channel, bias correction) with NNCF's transformer patterns (LayerNorm,
-  Softmax, GELU and the attention's scaling stay in floating point);
+  Softmax, GELU and the attention's scaling stay in floating point); the network's first
+  weighted layer (the patch embedding on the image) and its last (the convolution that gives
+  the depth logits) stay floating point too, the common practice for post-training int8: both
+  are small, and they are where an int8 rounding costs the most depth accuracy
+  (docs/runtime.md has the measured trade);
 * ``int8_nncf_acc``: `nncf.quantize_with_accuracy_control`: the same quantisation, then the
   quantised layers that cost the most accuracy are reverted to floating point, one at a time,
   until the abs rel against the fp32 model on the accuracy frames is within ``max_drop``. The
@@ -75,6 +79,38 @@ def fp32_agreement(compiled_model, items) -> tuple[float, list[float]]:
     return float(np.mean(values)), values
 
 
+WEIGHTED_OPS = ("Convolution", "GroupConvolution", "MatMul", "ConvolutionBackpropData")
+
+
+def end_layers(model) -> list[str]:
+    """Friendly names of the first and the last weighted layer (`WEIGHTED_OPS`) of an
+    OpenVINO model, in execution order: those `nncf_options` keeps in floating point."""
+    names = [op.get_friendly_name() for op in model.get_ordered_ops() if op.get_type_name() in WEIGHTED_OPS]
+    return list(dict.fromkeys(names[:1] + names[-1:]))
+
+
+def nncf_options(
+    model,
+    subset_size: int,
+    *,
+    model_type: str | None = "transformer",
+    fast_bias_correction: bool = True,
+    float_ends: bool = True,
+) -> dict[str, Any]:
+    """The keyword arguments of `nncf.quantize` / `nncf.quantize_with_accuracy_control` for
+    depthnet's int8 variants (the deploy bench quantises with the same ones)."""
+    import nncf
+
+    options: dict[str, Any] = {"subset_size": int(subset_size), "fast_bias_correction": fast_bias_correction}
+    if model_type == "transformer":
+        options["model_type"] = nncf.ModelType.TRANSFORMER
+    elif model_type is not None:
+        raise ValueError(f"model_type must be 'transformer' or None, got {model_type!r}")
+    if float_ends:
+        options["ignored_scope"] = nncf.IgnoredScope(names=end_layers(model))
+    return options
+
+
 def quantize_nncf(
     src: str | Path,
     dst: str | Path,
@@ -84,6 +120,7 @@ def quantize_nncf(
     max_drop: float = DEFAULT_MAX_DROP,
     model_type: str | None = "transformer",
     fast_bias_correction: bool = True,
+    float_ends: bool = True,
     max_iterations: int | None = None,
 ) -> dict[str, Any]:
     """Quantise the fp32 model `src` (ONNX or IR) to an int8 OpenVINO IR at `dst`.
@@ -92,6 +129,7 @@ def quantize_nncf(
     With them: `nncf.quantize_with_accuracy_control`, reverting layers until the abs rel
     against fp32 on those frames is <= ``max_drop`` (``int8_nncf_acc``; ``max_iterations``
     caps the number of reverted layers). Frames are BGR uint8 at the size to calibrate at.
+    ``float_ends=False`` quantises the first and the last weighted layer too (`nncf_options`).
     Returns ``{"path", "precision", "quantize_s", "fake_quantize"}`` (the number of
     FakeQuantize nodes left: the accuracy control's reverted layers are missing from it).
     """
@@ -104,14 +142,13 @@ def quantize_nncf(
     calib = nncf.Dataset([fp32.prepare(f)[0] for f in calibration_frames])
     model = shared_core().read_model(str(src))
     meta: DeployMetadata = read_ov_metadata(model, source=str(src))
-    options: dict[str, Any] = {
-        "subset_size": len(calibration_frames),
-        "fast_bias_correction": fast_bias_correction,
-    }
-    if model_type == "transformer":
-        options["model_type"] = nncf.ModelType.TRANSFORMER
-    elif model_type is not None:
-        raise ValueError(f"model_type must be 'transformer' or None, got {model_type!r}")
+    options = nncf_options(
+        model,
+        len(calibration_frames),
+        model_type=model_type,
+        fast_bias_correction=fast_bias_correction,
+        float_ends=float_ends,
+    )
     t0 = time.perf_counter()
     with signal_stack_kept():  # NNCF compiles each model it runs on a Core of its own
         if accuracy_frames:
@@ -229,6 +266,11 @@ def main(argv=None) -> int:
         "--max-drop", type=float, default=DEFAULT_MAX_DROP, help="accuracy control: abs rel vs fp32"
     )
     p.add_argument("--runtime-precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
+    p.add_argument(
+        "--quantize-ends",
+        action="store_true",
+        help="quantise the first and the last weighted layer too (default: they stay floating point)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
@@ -243,6 +285,7 @@ def main(argv=None) -> int:
         eval_frames=sample_frames(args.eval_frames, h, w, args.seed, split="test"),
         runtime_precisions=args.runtime_precisions,
         max_drop=args.max_drop,
+        float_ends=not args.quantize_ends,
     )
     print(
         f"NNCF int8 vs fp32 (ONNX Runtime) on {args.eval_frames} held-out synthetic frames at {h}x{w} "
