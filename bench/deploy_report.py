@@ -95,14 +95,19 @@ def tables(results: dict, main_key: tuple) -> str:
                 f"{'auto' if r.get('auto') else ''} |"
             )
     for label, prof in results.get("profiles", {}).items():
-        groups = ", ".join(f"{k} {v:.0f}" for k, v in list(prof["by_module"].items())[:8])
-        types = ", ".join(f"{k} {v:.0f}" for k, v in list(prof["by_type"].items())[:6])
-        lines += [
-            "",
-            f"Profile of {label} (OpenVINO per-layer, {prof['hint']}; wall {prof['wall_ms']:.0f} ms, layers {prof['layers_ms']:.0f} ms): "
-            f"by module (ms) {groups}; by type {types}.",
-        ]
+        lines += ["", profile_line(label, prof)]
     return "\n".join(head + lines) + "\n"
+
+
+def profile_line(label: str, prof: dict) -> str:
+    """One OpenVINO per-layer profile (`deploy_paths.ov_profile`) as a sentence: the slowest module
+    groups and layer types, in ms."""
+    groups = ", ".join(f"{k} {v:.0f}" for k, v in list(prof["by_module"].items())[:8])
+    types = ", ".join(f"{k} {v:.0f}" for k, v in list(prof["by_type"].items())[:6])
+    return (
+        f"Profile of {label} (OpenVINO per-layer, {prof['hint']}; wall {prof['wall_ms']:.0f} ms, "
+        f"layers {prof['layers_ms']:.0f} ms): by module (ms) {groups}; by type {types}."
+    )
 
 
 def targets(results: dict, main_key: tuple, gs: dict | None) -> list[str]:

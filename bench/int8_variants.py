@@ -1,7 +1,7 @@
 """Which int8 variant of an exported model to deploy on this CPU: speed and error side by side.
 
     python bench/int8_variants.py model.onnx [--size 480 640] [--runs 5] [--warmup 1]
-                                  [--threads N] [--pause 0.3] [--json FILE]
+                                  [--threads N] [--pause 0.3] [--profile] [--json FILE]
 
 Times the network alone on a prepared input, round-robin (`bench/deploy.py`'s
 `time_interleaved`): the fp32 model in OpenVINO with the f32 hint (and the bf16 hint where the
@@ -13,13 +13,16 @@ quantised and measured: `python -m depthnet.export.nncf_quant`, `depthnet export
 without a record is timed but has no error, nor has an OpenVINO float path (the error column
 is the int8 variants' against the fp32 model in ONNX Runtime, the reference). The table gives
 each path's median, its speed-up over the fastest float path of the same run, the error, and
-the path `auto` runs.
+the path `auto` runs. ``--profile`` adds OpenVINO's per-layer profile (PERF_COUNT) of each
+OpenVINO int8 variant and of the fastest OpenVINO float path, by module and by layer type: where
+int8 gains and where it does not.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -28,7 +31,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchargs.py, also when loaded by path
 from benchargs import count  # noqa: E402
 from deploy import time_interleaved  # noqa: E402
-from deploy_paths import cpu_name, load_average  # noqa: E402
+from deploy_paths import OpenVinoPath, cpu_name, load_average, ov_profile  # noqa: E402
+from deploy_report import profile_line  # noqa: E402
 
 from depthnet.export.variants import sample_frames  # noqa: E402
 from depthnet.runtime.auto import INT8_VARIANTS, error_record_path, resolve, variant_path  # noqa: E402
@@ -45,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pause", type=float, default=0.3, help="idle seconds before each timed call")
     p.add_argument(
         "--threads", type=count(1), default=None, help="inference threads (default: the runtimes')"
+    )
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="per-layer profiles of the OpenVINO int8 and fastest float paths",
     )
     p.add_argument("--json", help="write the numbers here")
     return p
@@ -64,11 +73,12 @@ def paths_of(model: Path, size, threads, features) -> dict[str, dict]:
     frame = sample_frames(1, *size, seed=123, split="test")[0]
     out = {}
 
-    def add(label, backend, precision, m, file, abs_rel):
+    def add(label, backend, precision, m, file, abs_rel, float_hint=None):
         x, _ = m.prepare(frame)
         out[label] = {
             "backend": backend,
             "precision": precision,
+            "float_hint": float_hint,
             "file": str(file),
             "abs_rel": abs_rel,
             "run": lambda m=m, x=x: m.run(x),
@@ -91,7 +101,9 @@ def paths_of(model: Path, size, threads, features) -> dict[str, dict]:
         float_hints = ["fp32", "bf16"] if features.native_bf16 else ["fp32"]
         for hint in float_hints:
             m = OpenVinoDepthModel(model, hint, size=size, cache=False, threads=threads)
-            add(f"OpenVINO {hint}", "openvino", hint, m, model, None)  # float: its error is not measured here
+            add(
+                f"OpenVINO {hint}", "openvino", hint, m, model, None, hint
+            )  # float: its error is not measured here
         for name, _ in INT8_VARIANTS["openvino"]:
             xml = variant_path(model, "openvino", name)
             if xml.is_file():
@@ -103,7 +115,32 @@ def paths_of(model: Path, size, threads, features) -> dict[str, dict]:
                     m,
                     xml,
                     _error(xml),
+                    float_hints[-1],
                 )
+    return out
+
+
+def profiles(model: Path, rows: dict[str, dict], size, threads) -> dict[str, dict]:
+    """OpenVINO per-layer profiles (`deploy_paths.ov_profile`) of each OpenVINO int8 path and of
+    the fastest OpenVINO float path in ``rows``, on the frame the paths were timed on."""
+    import openvino as ov
+
+    from depthnet.runtime.openvino_runtime import shared_core
+
+    ov_rows = {k: r for k, r in rows.items() if r["backend"] == "openvino"}
+    floats = [k for k, r in ov_rows.items() if r["precision"] != "int8"]
+    chosen = [k for k, r in ov_rows.items() if r["precision"] == "int8"]
+    if floats:
+        chosen.append(min(floats, key=lambda k: rows[k]["median_ms"]))
+    onnx = OnnxDepthModel(model, threads=threads)
+    x, _ = onnx.prepare(sample_frames(1, *size, seed=123, split="test")[0])
+    out = {}
+    for label in chosen:
+        r = rows[label]
+        m = shared_core().read_model(r["file"])
+        m.reshape({m.input(0): ov.PartialShape(list(x.shape))})
+        hint = r["float_hint"]
+        out[label] = ov_profile(OpenVinoPath(m, hint, onnx, threads or os.cpu_count() or 1), x)
     return out
 
 
@@ -152,6 +189,9 @@ def main(argv=None) -> int:
         f"after {args.warmup} warm-up; load average {load0:.1f} at the start, {load_average():.1f} at the end\n"
     )
     print(text)
+    profs = profiles(model, rows, tuple(args.size), args.threads) if args.profile else {}
+    for label, prof in profs.items():
+        print("\n" + profile_line(label, prof))
     if args.json:
         result = {
             "model": str(model),
@@ -160,6 +200,7 @@ def main(argv=None) -> int:
             "cpu_features": features.to_dict(),
             "auto": chosen.to_dict(),
             "paths": rows,
+            "profiles": profs,
         }
         Path(args.json).write_text(json.dumps(result, indent=2, default=str))
     return 0

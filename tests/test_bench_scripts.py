@@ -360,7 +360,7 @@ def test_deploy_bench_quantiser_runs_both_kinds_in_children_and_names_a_failure(
 def test_int8_variants_bench_times_the_variants_beside_a_model(tmp_path, capsys):
     """bench/int8_variants.py on a tiny exported depthnet_b0 with a real NNCF variant (and its
     error record) beside it: every float path and the variant timed, the error from the record,
-    exactly one path marked auto; a file that is not ONNX is refused with exit 2."""
+    exactly one path marked auto, the per-layer profiles of --profile; a file that is not ONNX is refused with exit 2."""
     pytest.importorskip("openvino")
     pytest.importorskip("nncf")
     import torch
@@ -392,12 +392,14 @@ def test_int8_variants_bench_times_the_variants_beside_a_model(tmp_path, capsys)
         "0",
         "--pause",
         "0",
+        "--profile",
         "--json",
         str(out),
     ]
     assert bench.main(argv) == 0
     printed = capsys.readouterr().out
     assert "| OpenVINO int8_nncf" in printed and "vs fastest float" in printed
+    assert "Profile of OpenVINO int8_nncf" in printed and "by type Convolution" in printed
     result = json.loads(out.read_text())
     rows = result["paths"]
     assert {"ORT fp32", "OpenVINO fp32"} <= set(rows)
@@ -407,5 +409,15 @@ def test_int8_variants_bench_times_the_variants_beside_a_model(tmp_path, capsys)
     assert sum(r["auto"] for r in rows.values()) == 1
     auto_row = next(r for r in rows.values() if r["auto"])
     assert (auto_row["precision"] == "int8") == (result["auto"]["precision"] == "int8")
+    # --profile: the int8 variant and the fastest OpenVINO float path, layer by layer
+    profs = result["profiles"]
+    fastest_float = min(
+        (k for k, r in rows.items() if r["backend"] == "openvino" and r["precision"] != "int8"),
+        key=lambda k: rows[k]["median_ms"],
+    )
+    assert set(profs) == {next(k for k in rows if k.startswith("OpenVINO int8_nncf")), fastest_float}
+    for prof in profs.values():
+        assert prof["layers_ms"] > 0 and "Convolution" in prof["by_type"]
+        assert any(g.startswith("encoder/") for g in prof["by_module"])
     assert bench.main([str(tmp_path / "model.pt")]) == 2
     assert "not an ONNX file" in capsys.readouterr().err
