@@ -9,7 +9,7 @@ CPU has native bf16) and in ONNX Runtime, and each int8 variant `depthnet.runtim
 for next to it that exists (``model.int8_nncf.xml`` and ``model.int8_nncf_acc.xml`` in OpenVINO,
 their float layers at the CPU's float precision; ``model.int8_static.onnx`` in ONNX Runtime).
 Each int8 variant's error is the one of its record (``<variant>.error.json``, written when it was
-quantised and measured: `python -m depthnet.export.nncf_quant`, `depthnet export`); a variant
+quantised and measured: `depthnet quantize`, `depthnet export`); a variant
 without a record is timed but has no error, nor has an OpenVINO float path (the error column
 is the int8 variants' against the fp32 model in ONNX Runtime, the reference). The table gives
 each path's median, its speed-up over the fastest float path of the same run, the error, and

@@ -268,6 +268,11 @@ COMMANDS: dict[str, Command] = {
         "depthnet.predict.images:main",
         ("train",),
     ),
+    "quantize": Command(
+        "int8 variants of an exported model with NNCF (OpenVINO), their error against fp32 measured",
+        "depthnet.export.nncf_quant:main",
+        ("openvino",),
+    ),
     "info": Command(
         "this CPU's features, what backend/precision auto picks on it, the runtimes' versions",
         "depthnet.info:main",

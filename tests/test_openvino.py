@@ -283,3 +283,24 @@ def test_nncf_cli_refuses_bad_counts(capsys):
             main(["model.onnx", *bad])
         assert exc.value.code == 2
     assert "frame counts must be >= 1" in capsys.readouterr().err
+
+
+def test_depthnet_quantize_names_a_bad_model_or_output_before_the_work(onnx_models, tmp_path, capsys):
+    pytest.importorskip("nncf")
+    from depthnet.cli import run
+
+    plain, _ = onnx_models
+    assert run("quantize", [str(tmp_path / "missing.onnx")]) == 2
+    assert "missing.onnx: not an ONNX file" in capsys.readouterr().err
+    weights = tmp_path / "best.pt"
+    weights.write_bytes(b"not onnx")
+    assert run("quantize", [str(weights)]) == 2
+    assert "best.pt: not an ONNX file" in capsys.readouterr().err
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    model = tmp_path / "m.onnx"
+    model.write_bytes(plain.read_bytes())
+    assert run("quantize", [str(model), "--json", str(blocker / "report.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("depthnet quantize: error: --json") and "a_file" in err, err
+    assert not list(tmp_path.glob("m.int8_nncf*")), "nothing is written when an output is refused"

@@ -1,6 +1,6 @@
 """int8 with NNCF, OpenVINO's post-training quantiser: plain and accuracy-aware, error vs fp32 (torch-free).
 
-    python -m depthnet.export.nncf_quant model.onnx [--variants int8_nncf int8_nncf_acc]
+    depthnet quantize model.onnx [--variants int8_nncf int8_nncf_acc]
         [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 4] [--size 480 640]
         [--max-drop 0.01] [--runtime-precisions fp32 bf16] [--quantize-ends] [--json report.json]
 
@@ -39,7 +39,9 @@ from typing import Any
 
 import numpy as np
 
+from depthnet.errors import ModelInputError
 from depthnet.export.variants import depth_error, merge_errors, sample_frames
+from depthnet.files import check_output_path
 from depthnet.runtime.contract import DeployMetadata
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.runtime.openvino_runtime import (
@@ -251,9 +253,7 @@ def format_nncf_table(results: Mapping[str, Mapping[str, Any]]) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m depthnet.export.nncf_quant", description=__doc__.split("\n")[0]
-    )
+    p = argparse.ArgumentParser(prog="depthnet quantize", description=__doc__.split("\n")[0])
     p.add_argument("model", help="fp32 ONNX model written by export/onnx_export.py")
     p.add_argument(
         "--variants", nargs="+", default=["int8_nncf", "int8_nncf_acc"], choices=list(NNCF_PRECISIONS)
@@ -276,6 +276,13 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if min(args.calibration_frames, args.accuracy_frames, args.eval_frames) < 1 or not 0 < args.max_drop < 1:
         p.error("frame counts must be >= 1 and --max-drop in (0, 1)")
+    model = Path(args.model)
+    if not model.is_file() or model.suffix.lower() != ".onnx":
+        raise ModelInputError(f"{model}: not an ONNX file (the fp32 model that `depthnet export` wrote)")
+    for variant in args.variants:  # found before the work: the variants go next to the model
+        check_output_path(nncf_variant_path(model, variant), f"the {variant} variant", replace=True)
+    if args.json:
+        check_output_path(args.json, "--json", replace=True)
     h, w = args.size
     results = make_nncf_variants(
         args.model,
@@ -297,5 +304,7 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # python -m depthnet.export.nncf_quant: `depthnet quantize`, its errors one line
+    from depthnet.cli import run
+
+    sys.exit(run("quantize"))
