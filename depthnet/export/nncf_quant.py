@@ -304,7 +304,5 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":  # python -m depthnet.export.nncf_quant: `depthnet quantize`, its errors one line
-    from depthnet.cli import run
-
-    sys.exit(run("quantize"))
+if __name__ == "__main__":
+    sys.exit(main())
