@@ -173,6 +173,40 @@ def test_resolve_runs_the_accuracy_aware_variant_where_the_plain_one_costs_too_m
         auto.variant_path(onnx, "openvino", "int8_fast")
 
 
+def test_a_variant_measured_no_faster_than_float_on_this_cpu_class_does_not_run(tmp_path):
+    """The speed in an error record counts on a CPU of the class it was timed on: there a
+    variant no faster than the float path is passed over (the next variant, or float, runs and
+    the reason names the file and both times); timed on another class, it still runs."""
+    onnx = _fake_onnx(tmp_path)
+    zen2, zen5 = features(ZEN2), features(ZEN5)
+    plain, acc = auto.variant_path(onnx, "openvino"), auto.variant_path(onnx, "openvino", "int8_nncf_acc")
+    static = auto.variant_path(onnx, "onnxruntime")
+    for f in (plain, acc, static):
+        f.write_text("x")
+    slow = auto.speed_record(zen2.class_label, 90.0, 80.0, "openvino fp32")
+    auto.write_error_record(plain, {"abs_rel": 0.004}, speed=slow)
+    r = auto.resolve(onnx, features=zen2, installed=ALL)
+    assert r.precision == "fp32" and r.backend == "openvino"
+    assert (
+        "m.int8_nncf.xml: measured no faster than openvino fp32 on this CPU class (90.0 vs 80.0 ms)"
+        in r.reason
+    )
+    assert auto.resolve(onnx, features=zen5, installed=ALL).path == plain  # timed on another class
+    auto.write_error_record(
+        acc, {"abs_rel": 0.006, "speed": auto.speed_record(zen2.class_label, 70.0, 80.0, "x")}
+    )
+    assert auto.resolve(onnx, features=zen2, installed=ALL).path == acc  # the next variant, faster
+    # ONNX Runtime's static int8, measured slower than ONNX Runtime fp32: fp32 without openvino
+    ort_slow = auto.speed_record(zen2.class_label, 174.0, 154.0, "onnxruntime fp32")
+    auto.write_error_record(static, {"abs_rel": 0.008}, speed=ort_slow)
+    r = auto.resolve(onnx, features=zen2, installed={"onnxruntime"})
+    assert (r.backend, r.precision) == ("onnxruntime", "fp32") and "m.int8_static.onnx: measured" in r.reason
+    auto.write_error_record(
+        static, {"abs_rel": 0.008, "speed": {"cpu_class": zen2.class_label}}
+    )  # unreadable
+    assert auto.resolve(onnx, features=zen2, installed={"onnxruntime"}).precision == "int8"
+
+
 def test_resolve_with_one_of_the_two_named(tmp_path, monkeypatch):
     monkeypatch.setattr(cpu, "_WARNED", set())
     onnx = _fake_onnx(tmp_path)

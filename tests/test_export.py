@@ -350,6 +350,15 @@ def test_reduced_precision_error_report(b0, tmp_path, monkeypatch):
     table = format_precision_table(results)
     assert "int8_static" in table and "abs rel vs fp32" in table
     assert any("synthetic val frames" in line for line in lines) and table in lines
+    # the int8_static error record that `auto` reads, with the variant's speed on this CPU class
+    from depthnet.runtime.auto import error_record_path
+    from depthnet.runtime.cpu import detect
+
+    record = json.loads(error_record_path(results["int8_static"]["path"]).read_text())
+    assert record["abs_rel"] == pytest.approx(results["int8_static"]["abs_rel"])
+    speed = record["speed"]
+    assert speed["cpu_class"] == detect().class_label and speed["float"] == "onnxruntime fp32"
+    assert speed["int8_ms"] > 0 and speed["float_ms"] > 0
 
 
 def test_unavailable_provider_is_a_clear_error(fp32_export):

@@ -217,6 +217,7 @@ def test_ground_station_on_openvino(onnx_models, tmp_path, capsys):
 def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
     pytest.importorskip("nncf")
     from depthnet.export.nncf_quant import format_nncf_table, make_nncf_variants, nncf_variant_path
+    from depthnet.runtime.cpu import detect
 
     plain, _ = onnx_models
     src = tmp_path / "plain.onnx"
@@ -238,6 +239,12 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
         # each variant's error record, which `auto` reads (int8_nncf first, then int8_nncf_acc)
         record = json.loads(Path(r["path"]).with_name(Path(r["path"]).stem + ".error.json").read_text())
         assert record["abs_rel"] == pytest.approx(r["abs_rel"])
+        # and its speed against OpenVINO's float path on this CPU class (auto passes a slower one over)
+        speed = record["speed"]
+        assert speed == r["speed"] and speed["cpu_class"] == detect().class_label
+        assert (
+            speed["float"] in ("openvino fp32", "openvino bf16") and speed["int8_ms"] > 0 < speed["float_ms"]
+        )
     table = format_nncf_table(results)
     assert "| int8_nncf | fp32 |" in table and "| int8_nncf_acc | fp32 |" in table
     # the IR keeps the metadata and runs through the loader on the OpenVINO backend

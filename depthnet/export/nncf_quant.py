@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from depthnet.errors import ModelInputError
-from depthnet.export.variants import depth_error, merge_errors, sample_frames
+from depthnet.export.variants import depth_error, median_ms, merge_errors, sample_frames
 from depthnet.files import check_output_path
 from depthnet.runtime.contract import DeployMetadata
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
@@ -191,6 +191,25 @@ def measure_variant(
     return merge_errors([depth_error(reference.predict(f), test.predict(f)) for f in frames])
 
 
+def variant_speed(fp32_path: str | Path, variant_path: str | Path, frame: np.ndarray) -> dict[str, Any]:
+    """The speed entry of a variant's error record (`depthnet.runtime.auto.speed_record`): the
+    variant against the fp32 model in OpenVINO, both with the float precision `auto` gives
+    OpenVINO on this CPU (bf16 where native, else fp32), on `frame`, round-robin."""
+    from depthnet.runtime.auto import speed_record
+    from depthnet.runtime.cpu import detect
+
+    features = detect()
+    hint = "bf16" if features.native_bf16 else "fp32"
+    size = frame.shape[:2]
+    models = {
+        "int8": OpenVinoDepthModel(variant_path, hint, size=size, cache=False),
+        "float": OpenVinoDepthModel(fp32_path, hint, size=size, cache=False),
+    }
+    inputs = {k: m.prepare(frame)[0] for k, m in models.items()}
+    ms = median_ms({k: (lambda m=m, x=inputs[k]: m.run(x)) for k, m in models.items()})
+    return speed_record(features.class_label, ms["int8"], ms["float"], f"openvino {hint}")
+
+
 def make_nncf_variants(
     fp32_path: str | Path,
     variants: Sequence[str] = ("int8_nncf", "int8_nncf_acc"),
@@ -226,11 +245,16 @@ def make_nncf_variants(
                 row["recommended"] = bool(row["abs_rel"] <= RECOMMENDED_MAX_ABS_REL and row["nonfinite"] == 0)
             results[f"{variant}+{precision}"] = row
         measured = [r for k, r in results.items() if k.startswith(f"{variant}+") and "abs_rel" in r]
-        if measured:  # the record `depthnet.runtime.auto` looks for: the worst hint's
+        if measured:  # the record `depthnet.runtime.auto` looks for: the worst hint's, and the speed
             from depthnet.runtime.auto import write_error_record
 
             worst = max(measured, key=lambda r: r["abs_rel"])
-            write_error_record(info["path"], worst, frames=len(eval_frames), reference="fp32 ONNX Runtime")
+            speed = variant_speed(fp32_path, info["path"], eval_frames[0])
+            for r in measured:
+                r["speed"] = speed
+            write_error_record(
+                info["path"], worst, frames=len(eval_frames), reference="fp32 ONNX Runtime", speed=speed
+            )
     return results
 
 
@@ -304,7 +328,5 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":  # python -m depthnet.export.nncf_quant: `depthnet quantize`, its errors one line
-    from depthnet.cli import run
-
-    sys.exit(run("quantize"))
+if __name__ == "__main__":
+    sys.exit(main())

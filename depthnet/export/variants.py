@@ -256,6 +256,20 @@ def precision_variant_path(output: str | Path, precision: str) -> Path:
     return output.with_name(f"{output.stem}.{precision}{output.suffix}")
 
 
+def median_ms(runs: Mapping[str, Any], rounds: int = 5) -> dict[str, float]:
+    """Median milliseconds of each zero-argument callable of `runs`, timed round-robin over
+    `rounds` rounds after one warm-up call each (the speed entry of an int8 error record)."""
+    for run in runs.values():
+        run()
+    times: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(max(1, int(rounds))):
+        for k, run in runs.items():
+            t0 = time.perf_counter()
+            run()
+            times[k].append(1000 * (time.perf_counter() - t0))
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
 def measure_precision(
     fp32_path: str | Path, test_path: str | Path, frames: Sequence[np.ndarray], provider: str = "cpu"
 ) -> dict[str, float]:
@@ -295,8 +309,13 @@ def make_reduced_precision(
             except Exception as e:  # e.g. an fp16 kernel missing from this ORT build: report, go on
                 row["error"] = f"{type(e).__name__}: {e}"
         if precision == "int8_static" and "abs_rel" in row:  # what `depthnet.runtime.auto` looks for
-            from depthnet.runtime.auto import write_error_record
+            from depthnet.runtime.auto import speed_record, write_error_record
+            from depthnet.runtime.cpu import detect
 
+            x, _ = fp32.prepare(eval_frames[0])
+            int8 = OnnxDepthModel(dst, provider)
+            ms = median_ms({"int8": lambda m=int8, x=x: m.run(x), "fp32": lambda m=fp32, x=x: m.run(x)})
+            row["speed"] = speed_record(detect().class_label, ms["int8"], ms["fp32"], "onnxruntime fp32")
             write_error_record(dst, row, frames=len(eval_frames), reference="fp32 ONNX Runtime")
         results[precision] = row
     return results

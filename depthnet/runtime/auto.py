@@ -12,6 +12,12 @@ Variants looked for, next to ``model.onnx``, in this order per runtime: ``model.
 cost accuracy stay floating point) for OpenVINO; ``model.int8_static.onnx`` (static QDQ) for
 ONNX Runtime. The first one measured within the bound runs: the plain variant quantises more
 layers, so where both are within 1 % it is the faster one.
+
+A record may also hold the variant's speed, timed when it was made (``"speed": {"cpu_class",
+"int8_ms", "float_ms", "float"}``: the variant against the float path `auto` would run instead,
+on that machine). A variant measured no faster than that float path on a CPU of the same class
+as this one does not run, and the reason says so: int8 without fast 8-bit kernels (ONNX
+Runtime's QDQ convolutions on some CPUs, for one) can be slower than float.
 """
 
 from __future__ import annotations
@@ -67,10 +73,39 @@ def write_error_record(variant: str | Path, errors: dict[str, Any], **extra: Any
     return path
 
 
-def measured_int8_files(onnx_path: str | Path) -> dict[str, tuple[Path, float]]:
+def speed_record(cpu_class: str, int8_ms: float, float_ms: float, float_path: str) -> dict[str, Any]:
+    """The ``speed`` entry of an error record: the variant's and the float path's median ms on a
+    CPU of class `cpu_class` (`CpuFeatures.class_label`); `float_path` names the float path."""
+    return {
+        "cpu_class": cpu_class,
+        "int8_ms": float(int8_ms),
+        "float_ms": float(float_ms),
+        "float": float_path,
+    }
+
+
+def slower_than_float(record: dict[str, Any], cpu_class: str | None) -> str | None:
+    """Why a variant does not run on this CPU class although its error is within the bound: its
+    record's speed was measured on this class and is no faster than float; else None."""
+    speed = record.get("speed")
+    if cpu_class is None or not isinstance(speed, dict) or speed.get("cpu_class") != cpu_class:
+        return None
+    try:
+        int8_ms, float_ms = float(speed["int8_ms"]), float(speed["float_ms"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    if int8_ms < float_ms:
+        return None
+    return f"measured no faster than {speed.get('float', 'float')} on this CPU class ({int8_ms:.1f} vs {float_ms:.1f} ms)"
+
+
+def measured_int8_files(
+    onnx_path: str | Path, cpu_class: str | None = None, notes: list[str] | None = None
+) -> dict[str, tuple[Path, float]]:
     """Backend -> (file, abs rel) of the first int8 variant beside `onnx_path` (in the order of
     `INT8_VARIANTS`) whose error was measured and is within `INT8_MAX_ABS_REL`; a variant
-    without a readable record is not counted."""
+    without a readable record is not counted, nor, given `cpu_class`, one whose record says it
+    was no faster than float on a CPU of that class (`slower_than_float`; why goes to `notes`)."""
     out = {}
     for backend, variants in INT8_VARIANTS.items():
         for name, _ in variants:
@@ -79,12 +114,19 @@ def measured_int8_files(onnx_path: str | Path) -> dict[str, tuple[Path, float]]:
             if not (variant.is_file() and record.is_file()):
                 continue
             try:
-                abs_rel = float(json.loads(record.read_text())["abs_rel"])
+                data = json.loads(record.read_text())
+                abs_rel = float(data["abs_rel"])
             except (OSError, ValueError, KeyError, TypeError):
                 continue
-            if 0 <= abs_rel <= INT8_MAX_ABS_REL:
-                out[backend] = (variant, abs_rel)
-                break
+            if not 0 <= abs_rel <= INT8_MAX_ABS_REL:
+                continue
+            slow = slower_than_float(data, cpu_class) if isinstance(data, dict) else None
+            if slow is not None:
+                if notes is not None:
+                    notes.append(f"{variant.name}: {slow}")
+                continue
+            out[backend] = (variant, abs_rel)
+            break
     return out
 
 
@@ -158,7 +200,8 @@ def resolve(
         return Resolved(b, p, path, p, "as asked", False, False)
     features = features or detect()
     installed = installed_backends() if installed is None else set(installed)
-    files = measured_int8_files(path) if kind == "onnx" else {}
+    notes: list[str] = []
+    files = measured_int8_files(path, features.class_label, notes) if kind == "onnx" else {}
     int8 = {b: abs_rel for b, (_, abs_rel) in files.items()}
     if auto_b and auto_p:
         c = choose(features, installed, kind, set(int8))
@@ -198,4 +241,6 @@ def resolve(
     hint = p if p in ("fp32", "bf16") else "fp32"
     if b == "onnxruntime":
         hint = "fp32"
+    if notes:  # an int8 variant within the error bound that was measured slower here
+        reason = f"{reason}; {'; '.join(notes)}"
     return Resolved(b, p, path, hint, reason, auto_b, auto_p)
