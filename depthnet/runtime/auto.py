@@ -4,8 +4,9 @@
 what it needs for a file: the model's kind (checkpoint, ONNX, OpenVINO IR), the runtimes
 installed, and the int8 variants next to the model whose error was measured. An int8 variant
 counts only with its error record, ``<variant stem>.error.json`` beside it (``{"abs_rel":
-0.004, ...}``, a fraction against the fp32 model, written by `write_error_record`: the NNCF
-quantiser and ``bench/deploy.py --ckpt`` write one), and only within `INT8_MAX_ABS_REL`.
+0.004, ...}``, a fraction against the fp32 model, written by `write_error_record`: ``depthnet
+quantize`` writes one for each NNCF variant, ``depthnet export`` for ``int8_static``), and only
+within `INT8_MAX_ABS_REL`.
 
 Variants looked for, next to ``model.onnx``, in this order per runtime: ``model.int8_nncf.xml``
 (NNCF post-training), then ``model.int8_nncf_acc.xml`` (NNCF accuracy-aware: the layers that
