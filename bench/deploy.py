@@ -75,7 +75,7 @@ from pathlib import Path
 import torch
 
 from depthnet.export.exporter import export_onnx
-from depthnet.export.variants import sample_frames
+from depthnet.export.variants import sample_frames, time_interleaved
 from depthnet.models import build_model
 from depthnet.station.sources import SyntheticSource
 
@@ -123,33 +123,6 @@ QUICK = {
     "profile": None,  # only the int8 profile, where int8 misses its target
     "floor_max_s": 0.3,
 }
-
-
-def time_interleaved(
-    paths: dict, runs: int, warmup: int, pause: float = 0.0, log=None
-) -> dict[str, list[float]]:
-    """Latency (ms) of every path, timed round-robin: each round runs every path once, the
-    starting path rotating, so all paths see the same background load over time (these
-    machines are shared; timing the paths one after the other would compare load, not code).
-
-    ``pause`` seconds of sleep before each timed call let the previous path's thread pool go
-    idle: ONNX Runtime's intra-op threads and PyTorch's OpenMP threads spin-wait for a while
-    after a run, and without a pause they take cores from whichever path runs next."""
-    names = list(paths)
-    for _ in range(warmup):
-        for name in names:
-            paths[name]()
-    times: dict[str, list[float]] = {name: [] for name in names}
-    for r in range(runs):
-        if log is not None:
-            log(f"  round {r + 1}/{runs}")
-        for name in names[r % len(names) :] + names[: r % len(names)]:
-            if pause:
-                time.sleep(pause)
-            t0 = time.perf_counter()
-            paths[name]()
-            times[name].append(1000.0 * (time.perf_counter() - t0))
-    return times
 
 
 def glpn_reference():

@@ -220,6 +220,7 @@ class OpenVinoPath:
         if perf_count:
             config["PERF_COUNT"] = True
         self.ov_model, self.hint, self.threads = ov_model, hint, threads  # to compile again, profiled
+        self.perf_count = perf_count
         self.compiled = shared_core().compile_model(ov_model, "CPU", config)
         self.request = self.compiled.create_infer_request()
         self.output = self.compiled.output(0)
@@ -533,10 +534,14 @@ def group_of(node_name: str) -> str:
 
 
 def ov_profile(path: OpenVinoPath, x: np.ndarray, runs: int = 3, top: int = 12) -> dict[str, Any]:
-    """Per-layer time of ``path`` compiled again with PERF_COUNT, the median of ``runs``
-    inferences: by module group (`group_of`), by layer type, and the slowest layers."""
+    """Per-layer time of ``path`` (compiled again with PERF_COUNT unless it was), the median of
+    ``runs`` inferences: by module group (`group_of`), by layer type, and the slowest layers."""
     hint = path.hint
-    m = OpenVinoPath(path.ov_model, hint, path.onnx, path.threads, perf_count=True)
+    m = (
+        path
+        if path.perf_count
+        else OpenVinoPath(path.ov_model, hint, path.onnx, path.threads, perf_count=True)
+    )
     m.run(x)
     per_node: dict[str, list[float]] = defaultdict(list)
     types: dict[str, tuple[str, str]] = {}

@@ -3,8 +3,8 @@
     python bench/int8_variants.py model.onnx [--size 480 640] [--runs 5] [--warmup 1]
                                   [--threads N] [--pause 0.3] [--profile] [--json FILE]
 
-Times the network alone on a prepared input, round-robin (`bench/deploy.py`'s
-`time_interleaved`): the fp32 model in OpenVINO with the f32 hint (and the bf16 hint where the
+Times the network alone on a prepared input, round-robin
+(`depthnet.export.variants.time_interleaved`): the fp32 model in OpenVINO with the f32 hint (and the bf16 hint where the
 CPU has native bf16) and in ONNX Runtime, and each int8 variant `depthnet.runtime.auto` looks
 for next to it that exists (``model.int8_nncf.xml`` and ``model.int8_nncf_acc.xml`` in OpenVINO,
 their float layers at the CPU's float precision; ``model.int8_static.onnx`` in ONNX Runtime).
@@ -30,11 +30,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/benchargs.py, also when loaded by path
 from benchargs import count  # noqa: E402
-from deploy import time_interleaved  # noqa: E402
 from deploy_paths import OpenVinoPath, cpu_name, load_average, ov_profile  # noqa: E402
 from deploy_report import profile_line  # noqa: E402
 
-from depthnet.export.variants import sample_frames  # noqa: E402
+from depthnet.export.variants import sample_frames, time_interleaved  # noqa: E402
 from depthnet.runtime.auto import INT8_VARIANTS, error_record_path, resolve, variant_path  # noqa: E402
 from depthnet.runtime.cpu import detect  # noqa: E402
 from depthnet.runtime.onnx_runtime import OnnxDepthModel  # noqa: E402
@@ -140,7 +139,8 @@ def profiles(model: Path, rows: dict[str, dict], size, threads) -> dict[str, dic
         m = shared_core().read_model(r["file"])
         m.reshape({m.input(0): ov.PartialShape(list(x.shape))})
         hint = r["float_hint"]
-        out[label] = ov_profile(OpenVinoPath(m, hint, onnx, threads or os.cpu_count() or 1), x)
+        compiled = OpenVinoPath(m, hint, onnx, threads or os.cpu_count() or 1, perf_count=True)
+        out[label] = ov_profile(compiled, x)
     return out
 
 

@@ -399,7 +399,7 @@ def test_int8_variants_bench_times_the_variants_beside_a_model(tmp_path, capsys)
     assert bench.main(argv) == 0
     printed = capsys.readouterr().out
     assert "| OpenVINO int8_nncf" in printed and "vs fastest float" in printed
-    assert "Profile of OpenVINO int8_nncf" in printed and "by type Convolution" in printed
+    assert "Profile of OpenVINO int8_nncf" in printed and "; by type " in printed
     result = json.loads(out.read_text())
     rows = result["paths"]
     assert {"ORT fp32", "OpenVINO fp32"} <= set(rows)

@@ -242,9 +242,8 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
         # and its speed against OpenVINO's float path on this CPU class (auto passes a slower one over)
         speed = record["speed"]
         assert speed == r["speed"] and speed["cpu_class"] == detect().class_label
-        assert (
-            speed["float"] in ("openvino fp32", "openvino bf16") and speed["int8_ms"] > 0 < speed["float_ms"]
-        )
+        assert speed["float"] in ("openvino fp32", "openvino bf16")
+        assert speed["int8_ms"] > 0 and speed["float_ms"] > 0
     table = format_nncf_table(results)
     assert "| int8_nncf | fp32 |" in table and "| int8_nncf_acc | fp32 |" in table
     # the IR keeps the metadata and runs through the loader on the OpenVINO backend

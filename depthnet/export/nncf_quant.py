@@ -191,23 +191,28 @@ def measure_variant(
     return merge_errors([depth_error(reference.predict(f), test.predict(f)) for f in frames])
 
 
-def variant_speed(fp32_path: str | Path, variant_path: str | Path, frame: np.ndarray) -> dict[str, Any]:
-    """The speed entry of a variant's error record (`depthnet.runtime.auto.speed_record`): the
-    variant against the fp32 model in OpenVINO, both with the float precision `auto` gives
-    OpenVINO on this CPU (bf16 where native, else fp32), on `frame`, round-robin."""
-    from depthnet.runtime.auto import speed_record
-    from depthnet.runtime.cpu import detect
+class SpeedReference:
+    """The float path `auto` gives OpenVINO on this CPU instead of an int8 variant (the fp32
+    model with the bf16 hint where bf16 is native, else fp32), compiled once at ``size``;
+    `speed` times a variant against it for the variant's error record."""
 
-    features = detect()
-    hint = "bf16" if features.native_bf16 else "fp32"
-    size = frame.shape[:2]
-    models = {
-        "int8": OpenVinoDepthModel(variant_path, hint, size=size, cache=False),
-        "float": OpenVinoDepthModel(fp32_path, hint, size=size, cache=False),
-    }
-    inputs = {k: m.prepare(frame)[0] for k, m in models.items()}
-    ms = median_ms({k: (lambda m=m, x=inputs[k]: m.run(x)) for k, m in models.items()})
-    return speed_record(features.class_label, ms["int8"], ms["float"], f"openvino {hint}")
+    def __init__(self, fp32_path: str | Path, size: tuple[int, int]):
+        from depthnet.runtime.cpu import detect
+
+        features = detect()
+        self.cpu_class = features.class_label
+        self.hint = "bf16" if features.native_bf16 else "fp32"
+        self.size = tuple(size)
+        self.float = OpenVinoDepthModel(fp32_path, self.hint, size=self.size, cache=False)
+
+    def speed(self, variant_path: str | Path, frame: np.ndarray) -> dict[str, Any]:
+        """`depthnet.runtime.auto.speed_record` of the variant against the float path, on `frame`."""
+        from depthnet.runtime.auto import speed_record
+
+        int8 = OpenVinoDepthModel(variant_path, self.hint, size=self.size, cache=False)
+        x_int8, x_float = int8.prepare(frame)[0], self.float.prepare(frame)[0]
+        ms = median_ms({"int8": lambda: int8.run(x_int8), "float": lambda: self.float.run(x_float)})
+        return speed_record(self.cpu_class, ms["int8"], ms["float"], f"openvino {self.hint}")
 
 
 def make_nncf_variants(
@@ -229,6 +234,7 @@ def make_nncf_variants(
     if "int8_nncf_acc" in variants and not accuracy_frames:
         raise ValueError("int8_nncf_acc needs accuracy frames (held out from the calibration frames)")
     results = {}
+    reference = SpeedReference(fp32_path, eval_frames[0].shape[:2]) if eval_frames else None
     for variant in variants:
         info = quantize_nncf(
             fp32_path,
@@ -249,7 +255,7 @@ def make_nncf_variants(
             from depthnet.runtime.auto import write_error_record
 
             worst = max(measured, key=lambda r: r["abs_rel"])
-            speed = variant_speed(fp32_path, info["path"], eval_frames[0])
+            speed = reference.speed(info["path"], eval_frames[0])
             for r in measured:
                 r["speed"] = speed
             write_error_record(

@@ -256,17 +256,37 @@ def precision_variant_path(output: str | Path, precision: str) -> Path:
     return output.with_name(f"{output.stem}.{precision}{output.suffix}")
 
 
-def median_ms(runs: Mapping[str, Any], rounds: int = 5) -> dict[str, float]:
-    """Median milliseconds of each zero-argument callable of `runs`, timed round-robin over
-    `rounds` rounds after one warm-up call each (the speed entry of an int8 error record)."""
-    for run in runs.values():
-        run()
-    times: dict[str, list[float]] = {k: [] for k in runs}
-    for _ in range(max(1, int(rounds))):
-        for k, run in runs.items():
+def time_interleaved(
+    paths: dict[str, Any], runs: int, warmup: int, pause: float = 0.0, log=None
+) -> dict[str, list[float]]:
+    """Latency (ms) of every path, timed round-robin: each round runs every path once, the
+    starting path rotating, so all paths see the same background load over time (these
+    machines are shared; timing the paths one after the other would compare load, not code).
+
+    ``pause`` seconds of sleep before each timed call let the previous path's thread pool go
+    idle: ONNX Runtime's intra-op threads and PyTorch's OpenMP threads spin-wait for a while
+    after a run, and without a pause they take cores from whichever path runs next."""
+    names = list(paths)
+    for _ in range(warmup):
+        for name in names:
+            paths[name]()
+    times: dict[str, list[float]] = {name: [] for name in names}
+    for r in range(runs):
+        if log is not None:
+            log(f"  round {r + 1}/{runs}")
+        for name in names[r % len(names) :] + names[: r % len(names)]:
+            if pause:
+                time.sleep(pause)
             t0 = time.perf_counter()
-            run()
-            times[k].append(1000 * (time.perf_counter() - t0))
+            paths[name]()
+            times[name].append(1000.0 * (time.perf_counter() - t0))
+    return times
+
+
+def median_ms(runs: Mapping[str, Any], rounds: int = 5, pause: float = 0.1) -> dict[str, float]:
+    """Median milliseconds of each zero-argument callable of `runs` (`time_interleaved`, one
+    warm-up call each): the speed entry of an int8 error record."""
+    times = time_interleaved(dict(runs), rounds, 1, pause)
     return {k: float(np.median(v)) for k, v in times.items()}
 
 
