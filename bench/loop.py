@@ -1,7 +1,8 @@
 """The live loop at the drone's 480x640, per stage and end to end, and its rates in both depth modes.
 
     python bench/loop.py [--models depthnet_b0 depthnet_b4] [--runs 5 --warmup 1]
-                         [--backend onnx openvino torch] [--precision auto|fp32|bf16]
+                         [--backend onnx openvino torch] [--precision auto fp32 bf16]
+                         [--model runs/quickstart/model.onnx ... [--precision auto bf16]]
                          [--seconds 10] [--fps 30] [--setpoint-hz 20]
                          [--detector yolo.onnx] [--threads N] [--json FILE]
 
@@ -20,8 +21,14 @@ One frame of the closed-loop simulation (`depthnet.sim`: a room with a pedestria
 - ``control``: one `TrackingController` step;
 - ``loop``: the five in sequence, as one supervised control step runs them.
 
-Every network is randomly initialised (latency does not depend on the weights; no accuracy is
-measured). No detector weights ship, so without ``--detector`` the detector is a stand-in built
+Every network of ``--models`` is randomly initialised (latency does not depend on the weights;
+no accuracy is measured). ``--model FILE`` instead times the user's own models (a checkpoint, an
+``.onnx``, an OpenVINO ``.xml`` or a saved folder) as the ground station runs them: opened by
+`depthnet.runtime.loader.open_model` with ``backend`` and ``precision`` ``auto``, so an int8
+variant with its measured error beside an ``.onnx`` runs where ``auto`` picks it on this CPU
+(`depthnet.runtime.auto`); the row names what ran and the choice's reason. Several
+``--precision`` values time each model (or each ``--backend`` of the random networks) in each,
+side by side in one run (``--precision auto bf16``: ``auto``'s int8 variant against bf16). No detector weights ship, so without ``--detector`` the detector is a stand-in built
 here: a YOLOv8n-sized convolutional network (stride-8/16/32 heads, 8400 anchors, the v8 output
 layout (1, 84, 8400), about the 8.7 GFLOPs ultralytics gives YOLOv8n at 640x640; the FLOPs
 are printed) with its class scores biased low, so that, as for a frame with one person, almost
@@ -66,6 +73,7 @@ from depthnet.follow.safety import SafetyConfig
 from depthnet.follow.types import Detection
 from depthnet.models import build_model, count_flops
 from depthnet.runtime.detector import YoloDetector
+from depthnet.runtime.loader import open_model
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.runtime.torch_runtime import TorchDepthModel
 from depthnet.sim import SimConfig, Simulation
@@ -147,6 +155,21 @@ def depth_model(name: str, backend: str, precision: str, args, workdir: Path, si
 
         return OpenVinoDepthModel(path, precision, size=size, threads=args.threads, cache=False)
     return OnnxDepthModel(path, threads=args.threads)
+
+
+def user_model(path: str, precision: str, args, workdir: Path, size: tuple[int, int]):
+    """A model file as the ground station opens it (``auto`` backend, ``precision`` auto or
+    explicit): (model, backend, precision, the detector's backend and precision, the choice's
+    line). OpenVINO's compiled-model cache goes to the bench's temporary folder, not beside the
+    user's file."""
+    model = open_model(
+        path, precision=precision, threads=args.threads, size=size, cache_dir=workdir / "openvino_cache"
+    )
+    choice = model.choice
+    backend, precision = choice.backend, choice.precision
+    det_backend = "openvino" if backend == "openvino" else "onnxruntime"
+    det_precision = choice.hint if det_backend == "openvino" else "fp32"  # int8 depth: the float hint
+    return model, backend, precision, det_backend, det_precision, choice.line()
 
 
 def sample_frame(height: int, width: int):
@@ -288,6 +311,27 @@ def loop_rates(model, detector, mode: str, args, frame, box, cfg) -> dict:
     }
 
 
+def time_model(model, name, backend, precision, detector, args, frame, box, cfg, pose, log) -> dict:
+    """One model's row: the stage times, then (``--seconds`` > 0) the loop's rates in both depth modes."""
+    row = bench_model(model, name, backend, precision, detector, args, frame, box, cfg, pose)
+    m = row["median_ms"]
+    log(
+        f"{name} ({backend} {precision}): detector {m['detector']:.1f} ms, depth {m['depth']:.1f} ms, "
+        f"read-out {m['readout']:.3f} ms, obstacles {m['obstacles']:.2f} ms, control {m['control']:.3f} ms -> loop {m['loop']:.1f} ms "
+        f"({row['loop_hz']:.2f} Hz; depth alone {row['depth_hz']:.2f} Hz; loop/depth {row['loop_over_depth']:.2f})"
+    )
+    row["rates"] = []
+    for mode in DEPTH_RATES if args.seconds > 0 else ():
+        r = loop_rates(model, detector, mode, args, frame, box, cfg)
+        log(
+            f"  --depth-rate {mode}: detector {r['detector_hz']:.2f} Hz, depth {r['depth_hz']:.2f} Hz, "
+            f"control {r['control_hz']:.2f} Hz, setpoints {r['setpoint_hz']:.2f} Hz; "
+            f"interventions {r['interventions']} (load average {os.getloadavg()[0]:.1f})"
+        )
+        row["rates"].append(r)
+    return row
+
+
 def rates_markdown(rows: list[dict]) -> str:
     lines = [
         "| model | --depth-rate | detector Hz | depth Hz | control Hz | setpoint Hz | frames dropped | depth skipped | depth age p50 ms |",
@@ -327,6 +371,11 @@ def main(argv=None) -> int:
     p.add_argument(
         "--models", nargs="+", default=["depthnet_b0", "depthnet_b4"], help="depth networks (random init)"
     )
+    p.add_argument(
+        "--model", nargs="+", metavar="FILE",
+        help="your models (checkpoint, .onnx, .xml, saved folder) as the ground station runs them "
+        "(backend and precision auto, an int8 variant beside an .onnx included); replaces --models and --backend",
+    )  # fmt: skip
     p.add_argument("--size", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
     p.add_argument("--runs", type=count(1), default=5, help="timed rounds (median reported)")
     p.add_argument("--warmup", type=count(0), default=1)
@@ -336,10 +385,12 @@ def main(argv=None) -> int:
     )  # fmt: skip
     p.add_argument(
         "--precision",
+        nargs="+",
         choices=("auto", "fp32", "bf16"),
-        default="auto",
-        help="openvino / torch: depth (and detector) precision; auto: bf16 where the CPU runs it natively, "
-        "else fp32 (ONNX Runtime: fp32, the exported file's)",
+        default=["auto"],
+        help="openvino / torch: depth (and detector) precisions, each timed; auto: bf16 where the CPU runs it "
+        "natively, else fp32 (ONNX Runtime: fp32, the exported file's); with --model, what depthnet.load "
+        "would run (an int8 variant where auto picks it)",
     )
     p.add_argument(
         "--seconds", type=seconds, default=10.0, help="each rate run of the loop (0: stage times only)"
@@ -352,6 +403,9 @@ def main(argv=None) -> int:
     p.add_argument("--json", help="write the numbers here")
     p.add_argument("--out-md", help="write the markdown table here")
     args = p.parse_args(argv)
+    for path in args.model or []:
+        if not Path(path).exists():
+            p.error(f"--model: {path}: no such file or folder")
 
     h, w = args.size
     log = lambda s: print(s, flush=True)  # noqa: E731
@@ -374,44 +428,48 @@ def main(argv=None) -> int:
         else:
             det_path, gflops = stand_in_detector(workdir / "stand_in_yolo.onnx", args.detector_side)
             det_desc = f"random YOLOv8n-sized stand-in, {args.detector_side}x{args.detector_side}, {gflops:.2f} GFLOPs"
-        if args.backend == ["onnx"] and args.precision == "bf16":
+        if args.backend == ["onnx"] and "bf16" in args.precision and not args.model:
             p.error("--precision: an ONNX Runtime model runs in the precision it was exported in (fp32 here)")
         log(f"frame {h}x{w}, pedestrian box {[round(v) for v in box]}; detector: {det_desc}")
         rows = []
-        for backend in args.backend:
-            precision = "fp32" if backend == "onnx" else (
-                float_precision if args.precision == "auto" else args.precision
-            )  # fmt: skip
-            det_backend = "openvino" if backend == "openvino" else "onnxruntime"
-            det_precision = precision if det_backend == "openvino" else "fp32"
-            detector = YoloDetector(
-                det_path, threads=args.threads, backend=det_backend, precision=det_precision
-            )
-            for name in args.models:
-                model = depth_model(name, backend, precision, args, workdir, frame.shape[:2])
-                row = bench_model(model, name, backend, precision, detector, args, frame, box, cfg, pose)
-                m = row["median_ms"]
-                log(
-                    f"{name} ({backend} {precision}): detector {m['detector']:.1f} ms, depth {m['depth']:.1f} ms, "
-                    f"read-out {m['readout']:.3f} ms, obstacles {m['obstacles']:.2f} ms, control {m['control']:.3f} ms -> loop {m['loop']:.1f} ms "
-                    f"({row['loop_hz']:.2f} Hz; depth alone {row['depth_hz']:.2f} Hz; loop/depth {row['loop_over_depth']:.2f})"
+        for path in args.model or []:
+            for asked in dict.fromkeys(args.precision):
+                model, backend, precision, det_backend, det_precision, line = user_model(
+                    path, asked, args, workdir, frame.shape[:2]
                 )
-                row["rates"] = []
-                if args.seconds > 0:
-                    for mode in DEPTH_RATES:
-                        r = loop_rates(model, detector, mode, args, frame, box, cfg)
-                        log(
-                            f"  --depth-rate {mode}: detector {r['detector_hz']:.2f} Hz, depth {r['depth_hz']:.2f} Hz, "
-                            f"control {r['control_hz']:.2f} Hz, setpoints {r['setpoint_hz']:.2f} Hz; "
-                            f"interventions {r['interventions']} (load average {os.getloadavg()[0]:.1f})"
-                        )
-                        row["rates"].append(r)
+                log(f"{path} (--precision {asked}): {line}")
+                detector = YoloDetector(
+                    det_path, threads=args.threads, backend=det_backend, precision=det_precision
+                )
+                row = time_model(
+                    model, Path(path).name, backend, precision, detector, args, frame, box, cfg, pose, log
+                )
+                row["choice"] = line
                 rows.append(row)
+        for backend in [] if args.model else args.backend:
+            precisions = dict.fromkeys(
+                "fp32" if backend == "onnx" else (float_precision if asked == "auto" else asked)
+                for asked in args.precision
+            )  # ONNX Runtime runs the exported file's fp32 whatever was asked
+            for precision in precisions:
+                det_backend = "openvino" if backend == "openvino" else "onnxruntime"
+                det_precision = precision if det_backend == "openvino" else "fp32"
+                detector = YoloDetector(
+                    det_path, threads=args.threads, backend=det_backend, precision=det_precision
+                )
+                for name in args.models:
+                    model = depth_model(name, backend, precision, args, workdir, frame.shape[:2])
+                    rows.append(
+                        time_model(
+                            model, name, backend, precision, detector, args, frame, box, cfg, pose, log
+                        )
+                    )
     machine_end = f"load average at the end {os.getloadavg()[0]:.1f}"
     log(machine_end)
     note = (
-        f"{h}x{w} frames, medians of {args.runs} round-robin rounds after {args.warmup} warm-up; random-init "
-        f"weights; detector: {det_desc}; rate runs: {args.seconds:g} s each of a {args.fps:g} Hz stream, "
+        f"{h}x{w} frames, medians of {args.runs} round-robin rounds after {args.warmup} warm-up; "
+        f"{'the models given, backend and precision auto' if args.model else 'random-init weights'}; "
+        f"detector: {det_desc}; rate runs: {args.seconds:g} s each of a {args.fps:g} Hz stream, "
         f"setpoints at {args.setpoint_hz:g} Hz; machine: {machine}; {machine_end}."
     )
     md = markdown(rows, note)

@@ -77,3 +77,33 @@ def test_loop_bench_runs_depth_and_detector_on_openvino(tmp_path):
     (row,) = json.loads(out.read_text())["rows"]
     assert row["backend"] == "openvino" and row["precision"] == "fp32"
     assert row["providers"][0].startswith("OpenVINO") and all(v > 0 for v in row["median_ms"].values())
+
+
+def test_loop_bench_runs_a_model_file_as_the_ground_station_opens_it(tmp_path):
+    """``--model FILE``: the user's exported model, backend and precision chosen by ``auto`` on this
+    CPU (the same resolution the ground station makes), the choice named in the row."""
+    from depthnet.export.exporter import export_onnx
+    from depthnet.models import build_model
+    from depthnet.runtime.auto import resolve
+
+    onnx_path = tmp_path / "model.onnx"
+    export_onnx(build_model("depthnet_b0", decoder_channels=16).eval(), onnx_path, embed_preprocessing=True)
+    out, md = tmp_path / "loop.json", tmp_path / "loop.md"
+    argv = ["--model", str(onnx_path), "--size", "64", "96", "--detector-side", "64", "--runs", "1"]
+    argv += ["--warmup", "0", "--threads", "1", "--json", str(out), "--out-md", str(md), "--seconds", "0"]
+    assert _load().main(argv + ["--precision", "auto", "fp32"]) == 0
+    auto_row, fp32_row = json.loads(out.read_text())["rows"]
+    expected = resolve(onnx_path)
+    assert (auto_row["backend"], auto_row["precision"]) == (expected.backend, expected.precision)
+    assert auto_row["choice"] == expected.line() and all(v > 0 for v in auto_row["median_ms"].values())
+    assert f"| model.onnx ({expected.backend} {expected.precision}) |" in md.read_text()
+    assert "backend and precision auto" in md.read_text()
+    assert (
+        fp32_row["precision"] == "fp32" and fp32_row["choice"] == resolve(onnx_path, precision="fp32").line()
+    )
+
+
+def test_loop_bench_names_a_missing_model_file(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        _load().main(["--model", str(tmp_path / "nope.onnx"), "--seconds", "0"])
+    assert exc.value.code == 2 and "nope.onnx: no such file or folder" in capsys.readouterr().err
