@@ -310,3 +310,63 @@ def test_depthnet_quantize_names_a_bad_model_or_output_before_the_work(onnx_mode
     err = capsys.readouterr().err
     assert err.startswith("depthnet quantize: error: --json") and "a_file" in err, err
     assert not list(tmp_path.glob("m.int8_nncf*")), "nothing is written when an output is refused"
+
+
+def test_frames_from_images_are_disjoint_resized_and_skip_an_unreadable_file(tmp_path):
+    import cv2
+
+    from depthnet.export.variants import frames_from_images, image_files
+
+    (tmp_path / "seq" / "b").mkdir(parents=True)
+    for i in range(10):  # each file a flat grey of its own value: a frame says which file it came from
+        folder = tmp_path / "seq" / ("b" if i % 2 else "")
+        cv2.imwrite(str(folder / f"f{i:02d}.png"), np.full((30, 40, 3), 10 * i + 5, np.uint8))
+    (tmp_path / "seq" / "f03_broken.jpg").write_bytes(b"not an image")
+    (tmp_path / "seq" / "notes.txt").write_text("not an image file")
+    assert len(image_files([tmp_path / "seq", str(tmp_path / "seq" / "b" / "*.png")])) == 11  # each once
+    sets, skipped = frames_from_images([tmp_path / "seq"], (3, 2, 2), H, W, seed=0)
+    assert [len(s) for s in sets] == [3, 2, 2]
+    values = [int(f[0, 0, 0]) for s in sets for f in s]
+    assert len(set(values)) == 7, "the three sets share no frame"
+    assert all(f.shape == (H, W, 3) and f.dtype == np.uint8 for s in sets for f in s)
+    assert len(skipped) == 1 and "f03_broken.jpg" in skipped[0]
+    again, _ = frames_from_images([tmp_path / "seq"], (3, 2, 2), H, W, seed=0)
+    assert [int(f[0, 0, 0]) for s in again for f in s] == values  # the seed fixes the deal
+    with pytest.raises(ValueError, match="10 readable images, 11 needed"):
+        frames_from_images([tmp_path / "seq"], (9, 1, 1), H, W)
+    with pytest.raises(ValueError, match="11 image files, 12 needed"):
+        frames_from_images([tmp_path / "seq"], (10, 1, 1), H, W)
+    with pytest.raises(FileNotFoundError, match="nope: no such file or folder"):
+        image_files([tmp_path / "nope"])
+    with pytest.raises(FileNotFoundError, match="no image files"):
+        image_files([str(tmp_path / "seq" / "*.bmp")])
+
+
+def test_depthnet_quantize_calibrates_on_the_users_images(onnx_models, tmp_path, capsys):
+    pytest.importorskip("nncf")
+    from depthnet.cli import run
+
+    plain, _ = onnx_models
+    model = tmp_path / "m.onnx"
+    model.write_bytes(plain.read_bytes())
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert run("quantize", [str(model), "--images", str(empty)]) == 2
+    err = capsys.readouterr().err
+    assert "--images" in err and "empty: no image files" in err, err
+    assert not list(tmp_path.glob("m.int8_nncf*")), "refused before the work"
+    frames_dir = tmp_path / "camera"
+    frames_dir.mkdir()
+    import cv2
+
+    for i, f in enumerate(sample_frames(4, 48, 72, split="test")):  # another size: resized to --size
+        cv2.imwrite(str(frames_dir / f"frame_{i}.png"), f)
+    argv = [str(model), "--images", str(frames_dir), "--variants", "int8_nncf", "--size", str(H), str(W)]
+    argv += ["--calibration-frames", "2", "--accuracy-frames", "1", "--eval-frames", "1"]
+    assert run("quantize", argv + ["--runtime-precisions", "fp32", "--json", str(tmp_path / "r.json")]) == 0
+    out = capsys.readouterr().out
+    assert "held-out frames of --images (0 unreadable files skipped)" in out, out
+    (result,) = json.loads((tmp_path / "r.json").read_text()).values()
+    assert result["fake_quantize"] > 0 and math.isfinite(result["abs_rel"])
+    record = json.loads((tmp_path / "m.int8_nncf.error.json").read_text())
+    assert record["frames"] == 1 and record["abs_rel"] == pytest.approx(result["abs_rel"])

@@ -1,6 +1,6 @@
 """int8 with NNCF, OpenVINO's post-training quantiser: plain and accuracy-aware, error vs fp32 (torch-free).
 
-    depthnet quantize model.onnx [--variants int8_nncf int8_nncf_acc]
+    depthnet quantize model.onnx [--variants int8_nncf int8_nncf_acc] [--images DIR|GLOB ...]
         [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 4] [--size 480 640]
         [--max-drop 0.01] [--runtime-precisions fp32 bf16] [--quantize-ends] [--json report.json]
 
@@ -21,7 +21,9 @@ the fp32 model's metadata and its own ``precision``; it runs on ``--backend open
 
 Frames: calibration on unaugmented frames of the train split, the accuracy control on the
 val split and the reported error on the test split (held out from both), all procedural
-rooms of `depthnet.synthetic` unless the caller passes other frames. The error is measured
+rooms of `depthnet.synthetic` unless the caller passes other frames; ``--images`` takes the
+three disjoint sets from the user's own images instead (`depthnet.export.variants.frames_from_images`:
+frames of the camera the model will see, the better calibration for a model trained on real data). The error is measured
 against the fp32 model run by ONNX Runtime (`depthnet.export.variants.depth_error`: abs rel
 and the share of pixels within 1.25); a variant above ``RECOMMENDED_MAX_ABS_REL`` is marked
 not recommended. Only errors measured on trained weights say anything about accuracy.
@@ -39,8 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from depthnet.errors import ModelInputError
-from depthnet.export.variants import depth_error, median_ms, merge_errors, sample_frames
+from depthnet.errors import InputError, ModelInputError
+from depthnet.export.variants import depth_error, frames_from_images, median_ms, merge_errors, sample_frames
 from depthnet.files import check_output_path
 from depthnet.runtime.contract import DeployMetadata
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
@@ -284,24 +286,36 @@ def format_nncf_table(results: Mapping[str, Mapping[str, Any]]) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="depthnet quantize", description=__doc__.split("\n")[0])
-    p.add_argument("model", help="fp32 ONNX model written by export/onnx_export.py")
+    p.add_argument("model", help="the fp32 ONNX model that `depthnet export` wrote")
     p.add_argument(
-        "--variants", nargs="+", default=["int8_nncf", "int8_nncf_acc"], choices=list(NNCF_PRECISIONS)
-    )
-    p.add_argument("--size", type=int, nargs=2, default=[480, 640], metavar=("H", "W"))
+        "--variants", nargs="+", default=["int8_nncf", "int8_nncf_acc"], choices=list(NNCF_PRECISIONS),
+        help="int8_nncf: plain post-training int8; int8_nncf_acc: layers that cost accuracy reverted to float",
+    )  # fmt: skip
+    p.add_argument(
+        "--images", nargs="+", metavar="DIR|GLOB|FILE",
+        help="your own frames (folders searched recursively, globs, files) for the calibration, the accuracy "
+        "control and the held-out error, disjoint sets (default: procedural synthetic rooms)",
+    )  # fmt: skip
+    p.add_argument(
+        "--size", type=int, nargs=2, default=[480, 640], metavar=("H", "W"),
+        help="the frame size the variants are calibrated and measured at (the camera's)",
+    )  # fmt: skip
     p.add_argument("--calibration-frames", type=int, default=8, help="train-split frames for the ranges")
     p.add_argument("--accuracy-frames", type=int, default=4, help="val-split frames for the accuracy control")
     p.add_argument("--eval-frames", type=int, default=4, help="test-split frames for the reported error")
     p.add_argument(
         "--max-drop", type=float, default=DEFAULT_MAX_DROP, help="accuracy control: abs rel vs fp32"
     )
-    p.add_argument("--runtime-precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
+    p.add_argument(
+        "--runtime-precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"],
+        help="OpenVINO precision hints the variants' float layers are measured in",
+    )  # fmt: skip
     p.add_argument(
         "--quantize-ends",
         action="store_true",
         help="quantise the first and the last weighted layer too (default: they stay floating point)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="which synthetic rooms / how --images are dealt")
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
     if min(args.calibration_frames, args.accuracy_frames, args.eval_frames) < 1 or not 0 < args.max_drop < 1:
@@ -314,19 +328,34 @@ def main(argv=None) -> int:
     if args.json:
         check_output_path(args.json, "--json", replace=True)
     h, w = args.size
+    counts = (args.calibration_frames, args.accuracy_frames, args.eval_frames)
+    if args.images:
+        try:
+            (calib, accuracy, held_out), skipped = frames_from_images(args.images, counts, h, w, args.seed)
+        except (FileNotFoundError, ValueError) as e:  # found before the work, named as the flag
+            raise InputError(f"--images: {e}") from e
+        for line in skipped:
+            print(f"skipped an unreadable image: {line}", file=sys.stderr)
+        source = f"frames of --images ({len(skipped)} unreadable files skipped)"
+    else:
+        calib, accuracy, held_out = (
+            sample_frames(n, h, w, args.seed, split=split)
+            for n, split in zip(counts, ("train", "val", "test"))
+        )
+        source = "synthetic frames (train / val / test rooms)"
     results = make_nncf_variants(
         args.model,
         args.variants,
-        calibration_frames=sample_frames(args.calibration_frames, h, w, args.seed, split="train"),
-        accuracy_frames=sample_frames(args.accuracy_frames, h, w, args.seed, split="val"),
-        eval_frames=sample_frames(args.eval_frames, h, w, args.seed, split="test"),
+        calibration_frames=calib,
+        accuracy_frames=accuracy,
+        eval_frames=held_out,
         runtime_precisions=args.runtime_precisions,
         max_drop=args.max_drop,
         float_ends=not args.quantize_ends,
     )
     print(
-        f"NNCF int8 vs fp32 (ONNX Runtime) on {args.eval_frames} held-out synthetic frames at {h}x{w} "
-        f"(calibrated on {args.calibration_frames} train frames):"
+        f"NNCF int8 vs fp32 (ONNX Runtime) on {len(held_out)} held-out {source} at {h}x{w} "
+        f"(calibrated on {len(calib)}, accuracy control on {len(accuracy)}, all disjoint):"
     )
     print(format_nncf_table(results))
     if args.json:

@@ -8,6 +8,7 @@ metadata and its own ``precision``.
 from __future__ import annotations
 
 import contextlib
+import glob
 import logging
 import math
 import time
@@ -127,6 +128,78 @@ def sample_frames(
         rgb, _, _ = render_scene(frame_seed(seed, split, i), height, width)
         frames.append(np.ascontiguousarray(rgb[:, :, ::-1]))
     return frames
+
+
+def image_files(specs: Sequence[str | Path]) -> list[Path]:
+    """The image files of each spec (a file, a folder searched recursively, or a glob), sorted
+    and each once; FileNotFoundError naming a spec that gives none."""
+    from depthnet.api import IMAGE_EXTENSIONS
+
+    found: dict[Path, Path] = {}
+    for spec in specs:
+        path = Path(spec)
+        if path.is_dir():
+            files = sorted(f for f in path.rglob("*") if f.is_file() and f.suffix.lower() in IMAGE_EXTENSIONS)
+        elif path.is_file():
+            files = [path]
+        elif set("*?[") & set(str(spec)):
+            files = sorted(Path(f) for f in glob.glob(str(spec), recursive=True) if Path(f).is_file())
+        else:
+            raise FileNotFoundError(f"{spec}: no such file or folder")
+        if not files:
+            raise FileNotFoundError(f"{spec}: no image files ({', '.join(IMAGE_EXTENSIONS)})")
+        for f in files:
+            found.setdefault(f.resolve(), f)
+    return list(found.values())
+
+
+def frames_from_images(
+    specs: Sequence[str | Path], counts: Sequence[int], height: int, width: int, seed: int = 0
+) -> tuple[list[list[np.ndarray]], list[str]]:
+    """Disjoint sets of BGR uint8 HxW frames from the user's images (``counts[i]`` frames in set
+    i: e.g. calibration, accuracy control, held-out error), for a model calibrated on the
+    frames it will see rather than on the procedural rooms.
+
+    The files of `image_files(specs)` are taken evenly spaced over their sorted order (frames
+    of a sequence spread over it, not neighbours), dealt to the sets in a ``seed``-ed random
+    order, and resized to HxW. An unreadable file is skipped, named in the second list, and the
+    next unused file taken in its place; ValueError if too few readable files remain.
+    """
+    from depthnet.api import ImageError, read_image
+
+    files = image_files(specs)
+    need = int(sum(counts))
+    if len(files) < need:
+        raise ValueError(
+            f"{', '.join(map(str, specs))}: {len(files)} image files, {need} needed ({list(counts)})"
+        )
+    chosen = np.unique(np.linspace(0, len(files) - 1, need).round().astype(int))
+    taken = set(chosen.tolist())
+    order = [int(i) for i in chosen] + [i for i in range(len(files)) if i not in taken]
+    frames: list[np.ndarray] = []
+    skipped: list[str] = []
+    for i in order:
+        if len(frames) == need:
+            break
+        try:
+            image = read_image(files[i])
+        except ImageError as e:
+            skipped.append(str(e))
+            continue
+        if image.shape[:2] != (height, width):
+            image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+        frames.append(np.ascontiguousarray(image))
+    if len(frames) < need:
+        raise ValueError(
+            f"{', '.join(map(str, specs))}: {len(frames)} readable images, {need} needed "
+            f"({len(skipped)} unreadable, the first: {skipped[0]})"
+        )
+    perm = np.random.default_rng(seed).permutation(need)
+    sets, start = [], 0
+    for n in counts:
+        sets.append([frames[int(j)] for j in perm[start : start + n]])
+        start += n
+    return sets, skipped
 
 
 def convert_fp16(src: str | Path, dst: str | Path, *, keep_output_head_fp32: bool = False) -> None:
