@@ -57,7 +57,6 @@ import os
 import statistics
 import sys
 import tempfile
-import time
 from io import StringIO
 from pathlib import Path
 
@@ -66,6 +65,7 @@ from torch import nn
 
 from depthnet.drone.base import open_drone
 from depthnet.export.exporter import export_onnx
+from depthnet.export.variants import time_interleaved
 from depthnet.follow.controller import ControllerConfig, TrackingController
 from depthnet.follow.measure import measure_boxes
 from depthnet.follow.obstacles import obstacle_points
@@ -186,21 +186,6 @@ def sample_frame(height: int, width: int):
     return frame, box, cfg, sim.drone.pose
 
 
-def time_round_robin(calls: dict, runs: int, warmup: int) -> dict[str, list[float]]:
-    """Milliseconds of each call, timed round-robin with a rotating start."""
-    names = list(calls)
-    for _ in range(warmup):
-        for name in names:
-            calls[name]()
-    times: dict[str, list[float]] = {n: [] for n in names}
-    for r in range(runs):
-        for name in names[r % len(names) :] + names[: r % len(names)]:
-            t0 = time.perf_counter()
-            calls[name]()
-            times[name].append(1e3 * (time.perf_counter() - t0))
-    return times
-
-
 def bench_model(
     model, name: str, backend: str, precision: str, detector, args, frame, box, cfg, pose
 ) -> dict:
@@ -238,7 +223,7 @@ def bench_model(
         "control": control,
         "loop": loop,
     }
-    times = time_round_robin(calls, args.runs, args.warmup)
+    times = time_interleaved(calls, args.runs, args.warmup)  # stages share the load of the moment
     med = {s: statistics.median(times[s]) for s in STAGES}
     return {
         "model": name,
