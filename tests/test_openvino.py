@@ -332,14 +332,33 @@ def test_frames_from_images_are_disjoint_resized_and_skip_an_unreadable_file(tmp
     assert len(skipped) == 1 and "f03_broken.jpg" in skipped[0]
     again, _ = frames_from_images([tmp_path / "seq"], (3, 2, 2), H, W, seed=0)
     assert [int(f[0, 0, 0]) for s in again for f in s] == values  # the seed fixes the deal
-    with pytest.raises(ValueError, match="10 readable images, 11 needed"):
+    with pytest.raises(ValueError, match="10 readable frames, 11 needed"):
         frames_from_images([tmp_path / "seq"], (9, 1, 1), H, W)
-    with pytest.raises(ValueError, match="11 image files, 12 needed"):
+    with pytest.raises(ValueError, match="11 frames in the image and video files, 12 needed"):
         frames_from_images([tmp_path / "seq"], (10, 1, 1), H, W)
     with pytest.raises(FileNotFoundError, match="nope: no such file or folder"):
         image_files([tmp_path / "nope"])
-    with pytest.raises(FileNotFoundError, match="no image files"):
+    with pytest.raises(FileNotFoundError, match="no image or video files"):
         image_files([str(tmp_path / "seq" / "*.bmp")])
+
+
+def test_frames_from_images_reads_the_frames_of_a_video(tmp_path):
+    import cv2
+
+    from depthnet.export.variants import frames_from_images
+
+    video = tmp_path / "flight.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (40, 30))
+    assert writer.isOpened()
+    for i in range(12):  # a flight of 12 frames, each a flat grey of its own value
+        writer.write(np.full((30, 40, 3), 20 * i + 10, np.uint8))
+    writer.release()
+    (tmp_path / "broken.mp4").write_bytes(b"not a video")
+    sets, skipped = frames_from_images([video, tmp_path / "broken.mp4"], (2, 1, 1), H, W, seed=1)
+    values = sorted(round((int(f[0, 0, 0]) - 10) / 20) for s in sets for f in s)
+    assert values == [0, 4, 7, 11], "evenly spaced over the flight (MJPG: grey levels within a few counts)"
+    assert all(f.shape == (H, W, 3) for s in sets for f in s)
+    assert len(skipped) == 1 and "broken.mp4: cannot open as a video" in skipped[0]
 
 
 def test_depthnet_quantize_calibrates_on_the_users_images(onnx_models, tmp_path, capsys):
@@ -353,7 +372,7 @@ def test_depthnet_quantize_calibrates_on_the_users_images(onnx_models, tmp_path,
     empty.mkdir()
     assert run("quantize", [str(model), "--images", str(empty)]) == 2
     err = capsys.readouterr().err
-    assert "--images" in err and "empty: no image files" in err, err
+    assert "--images" in err and "empty: no image or video files" in err, err
     assert not list(tmp_path.glob("m.int8_nncf*")), "refused before the work"
     frames_dir = tmp_path / "camera"
     frames_dir.mkdir()

@@ -1,6 +1,6 @@
 """int8 with NNCF, OpenVINO's post-training quantiser: plain and accuracy-aware, error vs fp32 (torch-free).
 
-    depthnet quantize model.onnx [--variants int8_nncf int8_nncf_acc] [--images DIR|GLOB ...]
+    depthnet quantize model.onnx [--variants int8_nncf int8_nncf_acc] [--images DIR|GLOB|VIDEO ...]
         [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 4] [--size 480 640]
         [--max-drop 0.01] [--runtime-precisions fp32 bf16] [--quantize-ends] [--json report.json]
 
@@ -22,7 +22,7 @@ the fp32 model's metadata and its own ``precision``; it runs on ``--backend open
 Frames: calibration on unaugmented frames of the train split, the accuracy control on the
 val split and the reported error on the test split (held out from both), all procedural
 rooms of `depthnet.synthetic` unless the caller passes other frames; ``--images`` takes the
-three disjoint sets from the user's own images instead (`depthnet.export.variants.frames_from_images`:
+three disjoint sets from the user's own images and videos instead (`depthnet.export.variants.frames_from_images`:
 frames of the camera the model will see, the better calibration for a model trained on real data). The error is measured
 against the fp32 model run by ONNX Runtime (`depthnet.export.variants.depth_error`: abs rel
 and the share of pixels within 1.25); a variant above ``RECOMMENDED_MAX_ABS_REL`` is marked
@@ -293,8 +293,8 @@ def main(argv=None) -> int:
     )  # fmt: skip
     p.add_argument(
         "--images", nargs="+", metavar="DIR|GLOB|FILE",
-        help="your own frames (folders searched recursively, globs, files) for the calibration, the accuracy "
-        "control and the held-out error, disjoint sets (default: procedural synthetic rooms)",
+        help="your own frames: images and videos (folders searched recursively, globs, files) for the "
+        "calibration, the accuracy control and the held-out error, disjoint sets (default: procedural synthetic rooms)",
     )  # fmt: skip
     p.add_argument(
         "--size", type=int, nargs=2, default=[480, 640], metavar=("H", "W"),

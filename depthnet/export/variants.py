@@ -131,15 +131,16 @@ def sample_frames(
 
 
 def image_files(specs: Sequence[str | Path]) -> list[Path]:
-    """The image files of each spec (a file, a folder searched recursively, or a glob), sorted
-    and each once; FileNotFoundError naming a spec that gives none."""
-    from depthnet.api import IMAGE_EXTENSIONS
+    """The image and video files of each spec (a file, a folder searched recursively, or a
+    glob), sorted and each once; FileNotFoundError naming a spec that gives none."""
+    from depthnet.runtime.frames import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS
 
+    media = IMAGE_EXTENSIONS + VIDEO_EXTENSIONS
     found: dict[Path, Path] = {}
     for spec in specs:
         path = Path(spec)
         if path.is_dir():
-            files = sorted(f for f in path.rglob("*") if f.is_file() and f.suffix.lower() in IMAGE_EXTENSIONS)
+            files = sorted(f for f in path.rglob("*") if f.is_file() and f.suffix.lower() in media)
         elif path.is_file():
             files = [path]
         elif set("*?[") & set(str(spec)):
@@ -147,42 +148,82 @@ def image_files(specs: Sequence[str | Path]) -> list[Path]:
         else:
             raise FileNotFoundError(f"{spec}: no such file or folder")
         if not files:
-            raise FileNotFoundError(f"{spec}: no image files ({', '.join(IMAGE_EXTENSIONS)})")
+            raise FileNotFoundError(f"{spec}: no image or video files ({', '.join(media)})")
         for f in files:
             found.setdefault(f.resolve(), f)
     return list(found.values())
 
 
+def _frame_items(files: Sequence[Path]) -> tuple[list[tuple[Path, int | None]], list[str]]:
+    """(file, frame index or None for an image) for every frame of ``files``; a video that
+    cannot be opened or gives no frame count is named in the second list."""
+    from depthnet.runtime.frames import VIDEO_EXTENSIONS
+
+    items: list[tuple[Path, int | None]] = []
+    bad: list[str] = []
+    for f in files:
+        if f.suffix.lower() not in VIDEO_EXTENSIONS:
+            items.append((f, None))
+            continue
+        cap = cv2.VideoCapture(str(f))
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+        cap.release()
+        if count <= 0:
+            bad.append(f"{f}: cannot open as a video (or it reports no frames)")
+        items += [(f, i) for i in range(count)]
+    return items, bad
+
+
+def _read_frame(path: Path, index: int | None) -> np.ndarray:
+    """One image file, or frame ``index`` of a video, as BGR uint8; `ImageError` if unreadable."""
+    from depthnet.api import ImageError, read_image
+    from depthnet.runtime.frames import as_bgr
+
+    if index is None:
+        return read_image(path)
+    cap = cv2.VideoCapture(str(path))
+    try:
+        cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        ok, raw = cap.read()
+    finally:
+        cap.release()
+    image, reason = as_bgr(raw) if ok else (None, "no frame decoded")
+    if image is None:
+        raise ImageError(f"{path}: frame {index} unreadable ({reason})")
+    return image
+
+
 def frames_from_images(
     specs: Sequence[str | Path], counts: Sequence[int], height: int, width: int, seed: int = 0
 ) -> tuple[list[list[np.ndarray]], list[str]]:
-    """Disjoint sets of BGR uint8 HxW frames from the user's images (``counts[i]`` frames in set
-    i: e.g. calibration, accuracy control, held-out error), for a model calibrated on the
-    frames it will see rather than on the procedural rooms.
+    """Disjoint sets of BGR uint8 HxW frames from the user's images and videos (``counts[i]``
+    frames in set i: e.g. calibration, accuracy control, held-out error), for a model
+    calibrated on the frames it will see rather than on the procedural rooms.
 
-    The files of `image_files(specs)` are taken evenly spaced over their sorted order (frames
-    of a sequence spread over it, not neighbours), dealt to the sets in a ``seed``-ed random
-    order, and resized to HxW. An unreadable file is skipped, named in the second list, and the
-    next unused file taken in its place; ValueError if too few readable files remain.
+    The frames of `image_files(specs)` (an image is one frame, a video each of its frames) are
+    taken evenly spaced over their sorted order (frames spread over a sequence or a flight, not
+    neighbours), dealt to the sets in a ``seed``-ed random order, and resized to HxW. An
+    unreadable file or frame is skipped, named in the second list, and the next unused frame
+    taken in its place; ValueError if too few readable frames remain.
     """
-    from depthnet.api import ImageError, read_image
+    from depthnet.api import ImageError
 
-    files = image_files(specs)
+    items, skipped = _frame_items(image_files(specs))
     need = int(sum(counts))
-    if len(files) < need:
+    where = ", ".join(map(str, specs))
+    if len(items) < need:
         raise ValueError(
-            f"{', '.join(map(str, specs))}: {len(files)} image files, {need} needed ({list(counts)})"
+            f"{where}: {len(items)} frames in the image and video files, {need} needed ({list(counts)})"
         )
-    chosen = np.unique(np.linspace(0, len(files) - 1, need).round().astype(int))
+    chosen = np.unique(np.linspace(0, len(items) - 1, need).round().astype(int))
     taken = set(chosen.tolist())
-    order = [int(i) for i in chosen] + [i for i in range(len(files)) if i not in taken]
+    order = [int(i) for i in chosen] + [i for i in range(len(items)) if i not in taken]
     frames: list[np.ndarray] = []
-    skipped: list[str] = []
     for i in order:
         if len(frames) == need:
             break
         try:
-            image = read_image(files[i])
+            image = _read_frame(*items[i])
         except ImageError as e:
             skipped.append(str(e))
             continue
@@ -191,7 +232,7 @@ def frames_from_images(
         frames.append(np.ascontiguousarray(image))
     if len(frames) < need:
         raise ValueError(
-            f"{', '.join(map(str, specs))}: {len(frames)} readable images, {need} needed "
+            f"{where}: {len(frames)} readable frames, {need} needed "
             f"({len(skipped)} unreadable, the first: {skipped[0]})"
         )
     perm = np.random.default_rng(seed).permutation(need)

@@ -41,13 +41,12 @@ from depthnet.api import IMAGE_EXTENSIONS, ImageError, load, read_image
 from depthnet.camera import depth_to_mm_uint16
 from depthnet.errors import ModelInputError, ProviderUnavailableError, error_line
 from depthnet.predict.pointcloud import backproject, camera_matrix, write_ply
-from depthnet.runtime.frames import as_bgr
+from depthnet.runtime.frames import VIDEO_EXTENSIONS, as_bgr
 from depthnet.viz import COLORMAPS, colorize_depth, open_video_writer
 
 __all__ = ["FORMATS", "VIDEO_EXTENSIONS", "build_parser", "colorbar_image", "main", "nice_step"]
 
 FORMATS = ("png16", "npy", "color", "ply")
-VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
 SUFFIXES = {"png16": ".depth.png", "npy": ".depth.npy", "color": ".color.png", "ply": ".ply"}
 _MAGIC = set("*?[")
 

@@ -113,6 +113,8 @@ def depth_at(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 #: image file suffixes read as images (by OpenCV) by the folder source and `depthnet predict`
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
+#: video file suffixes read frame by frame (by OpenCV) by `depthnet predict` and `depthnet quantize --images`
+VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
 
 
 #: the smallest height and width of a frame (`as_bgr`)
