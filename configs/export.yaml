@@ -42,7 +42,7 @@ data:                      # frames at the drone's 480x640, whatever the data co
 quantization:
   size: [480, 640]         # frames are resized to this H, W for calibration and the error measurement
   calibration_frames: 8    # int8_static: full, unaugmented frames of the data config's train split (data=nyu data.root=...)
-  eval_frames: 4           # error vs fp32 measured on frames of the data config's val split
+  eval_frames: 16          # error vs fp32 measured on frames of the data config's val split (auto reads it)
   int8_ops: [MatMul]       # ops quantised to int8 (null: every op onnxruntime can quantise). Conv is left
                            # out: with trained weights int8 convs cost depthnet_b4 3.3-16 % abs rel (docs/deployment.md)
   fp16_head_fp32: false    # keep sigmoid * max_depth in fp32 in the fp16 model

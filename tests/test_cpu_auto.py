@@ -161,7 +161,11 @@ def test_resolve_runs_the_accuracy_aware_variant_where_the_plain_one_costs_too_m
     for xml in (plain, acc):
         xml.write_text("<net/>")
     auto.write_error_record(plain, {"abs_rel": 0.0147})
-    assert auto.resolve(onnx, features=f, installed=ALL).precision == "fp32"  # acc not measured yet
+    r = auto.resolve(onnx, features=f, installed=ALL)
+    assert r.precision == "fp32"  # acc not measured yet
+    assert (
+        "m.int8_nncf.xml: abs rel 1.47 % vs fp32, over 1 %" in r.reason
+    )  # why the measured one does not run
     auto.write_error_record(acc, {"abs_rel": 0.0042})
     r = auto.resolve(onnx, features=f, installed=ALL)
     assert (r.backend, r.precision, r.path) == ("openvino", "int8", acc)
@@ -196,6 +200,20 @@ def test_a_variant_measured_no_faster_than_float_on_this_cpu_class_does_not_run(
         acc, {"abs_rel": 0.006, "speed": auto.speed_record(zen2.class_label, 70.0, 80.0, "x")}
     )
     assert auto.resolve(onnx, features=zen2, installed=ALL).path == acc  # the next variant, faster
+    # faster, but by less than the gain int8 must show for its error (within one record's noise)
+    auto.write_error_record(
+        acc, {"abs_rel": 0.006, "speed": auto.speed_record(zen2.class_label, 62.6, 64.7, "openvino bf16")}
+    )
+    r = auto.resolve(onnx, features=zen2, installed=ALL)
+    assert (
+        r.precision == "fp32"
+        and "m.int8_nncf_acc.xml: measured only 1.03x faster than openvino bf16" in r.reason
+    )
+    assert "(62.6 vs 64.7 ms; int8 runs from 1.05x)" in r.reason
+    auto.write_error_record(
+        acc, {"abs_rel": 0.006, "speed": auto.speed_record(zen2.class_label, 61.0, 64.7, "openvino bf16")}
+    )
+    assert auto.resolve(onnx, features=zen2, installed=ALL).path == acc  # 1.06x: runs
     # ONNX Runtime's static int8, measured slower than ONNX Runtime fp32: fp32 without openvino
     ort_slow = auto.speed_record(zen2.class_label, 174.0, 154.0, "onnxruntime fp32")
     auto.write_error_record(static, {"abs_rel": 0.008}, speed=ort_slow)

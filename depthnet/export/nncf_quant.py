@@ -1,7 +1,7 @@
 """int8 with NNCF, OpenVINO's post-training quantiser: plain and accuracy-aware, error vs fp32 (torch-free).
 
     depthnet quantize model.onnx [--variants int8_nncf int8_nncf_acc] [--images DIR|GLOB|VIDEO ...]
-        [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 4] [--size 480 640]
+        [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 16] [--size 480 640]
         [--max-drop 0.01] [--runtime-precisions fp32 bf16] [--quantize-ends] [--json report.json]
 
 Each variant is an OpenVINO IR next to the fp32 model (``model.int8_nncf.xml`` + ``.bin``) with
@@ -302,7 +302,10 @@ def main(argv=None) -> int:
     )  # fmt: skip
     p.add_argument("--calibration-frames", type=int, default=8, help="train-split frames for the ranges")
     p.add_argument("--accuracy-frames", type=int, default=4, help="val-split frames for the accuracy control")
-    p.add_argument("--eval-frames", type=int, default=4, help="test-split frames for the reported error")
+    p.add_argument(
+        "--eval-frames", type=int, default=16,
+        help="test-split frames for the reported error (the one auto reads: scenes vary, 4 frames can miss 1 %%)",
+    )  # fmt: skip
     p.add_argument(
         "--max-drop", type=float, default=DEFAULT_MAX_DROP, help="accuracy control: abs rel vs fp32"
     )

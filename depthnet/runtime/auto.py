@@ -16,9 +16,11 @@ layers, so where both are within 1 % it is the faster one.
 
 A record may also hold the variant's speed, timed when it was made (``"speed": {"cpu_class",
 "int8_ms", "float_ms", "float"}``: the variant against the float path `auto` would run instead,
-on that machine). A variant measured no faster than that float path on a CPU of the same class
-as this one does not run, and the reason says so: int8 without fast 8-bit kernels (ONNX
-Runtime's QDQ convolutions on some CPUs, for one) can be slower than float.
+on that machine). A variant measured less than `INT8_MIN_GAIN` times faster than that float path
+on a CPU of the same class as this one does not run, and the reason says so: int8 without fast
+8-bit kernels (ONNX Runtime's QDQ convolutions on some CPUs, for one) can be slower than float,
+and an int8 variant that keeps its costly layers in float (the accuracy-aware one) can gain
+nothing; it gives up accuracy, so it has to gain more than one record's timing noise.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from typing import Any
 from depthnet.runtime.cpu import AUTO, CpuFeatures, choose, detect, warn_emulated
 
 INT8_MAX_ABS_REL = 0.01  # 1 % abs rel against fp32
+INT8_MIN_GAIN = 1.05  # float ms / int8 ms: int8 runs where it was measured at least 5 % faster
 INT8_VARIANTS = {  # runtime -> its int8 variants (name, suffix), in the order they are preferred
     "openvino": (("int8_nncf", ".xml"), ("int8_nncf_acc", ".xml")),
     "onnxruntime": (("int8_static", ".onnx"),),
@@ -87,7 +90,8 @@ def speed_record(cpu_class: str, int8_ms: float, float_ms: float, float_path: st
 
 def slower_than_float(record: dict[str, Any], cpu_class: str | None) -> str | None:
     """Why a variant does not run on this CPU class although its error is within the bound: its
-    record's speed was measured on this class and is no faster than float; else None."""
+    record's speed was measured on this class and is less than `INT8_MIN_GAIN` times float's;
+    else None."""
     speed = record.get("speed")
     if cpu_class is None or not isinstance(speed, dict) or speed.get("cpu_class") != cpu_class:
         return None
@@ -95,9 +99,15 @@ def slower_than_float(record: dict[str, Any], cpu_class: str | None) -> str | No
         int8_ms, float_ms = float(speed["int8_ms"]), float(speed["float_ms"])
     except (KeyError, TypeError, ValueError):
         return None
-    if int8_ms < float_ms:
+    if int8_ms * INT8_MIN_GAIN <= float_ms:
         return None
-    return f"measured no faster than {speed.get('float', 'float')} on this CPU class ({int8_ms:.1f} vs {float_ms:.1f} ms)"
+    other = speed.get("float", "float")
+    if int8_ms >= float_ms:
+        return f"measured no faster than {other} on this CPU class ({int8_ms:.1f} vs {float_ms:.1f} ms)"
+    return (
+        f"measured only {float_ms / int8_ms:.2f}x faster than {other} on this CPU class ({int8_ms:.1f} vs "
+        f"{float_ms:.1f} ms; int8 runs from {INT8_MIN_GAIN:.2f}x)"
+    )
 
 
 def measured_int8_files(
@@ -105,8 +115,9 @@ def measured_int8_files(
 ) -> dict[str, tuple[Path, float]]:
     """Backend -> (file, abs rel) of the first int8 variant beside `onnx_path` (in the order of
     `INT8_VARIANTS`) whose error was measured and is within `INT8_MAX_ABS_REL`; a variant
-    without a readable record is not counted, nor, given `cpu_class`, one whose record says it
-    was no faster than float on a CPU of that class (`slower_than_float`; why goes to `notes`)."""
+    without a readable record is not counted, nor one over the bound, nor, given `cpu_class`, one
+    whose record says it was not fast enough on a CPU of that class (`slower_than_float`); why a
+    measured variant does not run goes to `notes`."""
     out = {}
     for backend, variants in INT8_VARIANTS.items():
         for name, _ in variants:
@@ -120,6 +131,10 @@ def measured_int8_files(
             except (OSError, ValueError, KeyError, TypeError):
                 continue
             if not 0 <= abs_rel <= INT8_MAX_ABS_REL:
+                if notes is not None and abs_rel > INT8_MAX_ABS_REL:
+                    notes.append(
+                        f"{variant.name}: abs rel {100 * abs_rel:.2f} % vs fp32, over {100 * INT8_MAX_ABS_REL:g} %"
+                    )
                 continue
             slow = slower_than_float(data, cpu_class) if isinstance(data, dict) else None
             if slow is not None:
@@ -242,6 +257,6 @@ def resolve(
     hint = p if p in ("fp32", "bf16") else "fp32"
     if b == "onnxruntime":
         hint = "fp32"
-    if notes:  # an int8 variant within the error bound that was measured slower here
+    if notes:  # measured int8 variants that do not run here, and why
         reason = f"{reason}; {'; '.join(notes)}"
     return Resolved(b, p, path, hint, reason, auto_b, auto_p)
