@@ -169,7 +169,10 @@ def test_resolve_runs_the_accuracy_aware_variant_where_the_plain_one_costs_too_m
     auto.write_error_record(acc, {"abs_rel": 0.0042})
     r = auto.resolve(onnx, features=f, installed=ALL)
     assert (r.backend, r.precision, r.path) == ("openvino", "int8", acc)
-    assert "m.int8_nncf_acc.xml: abs rel 0.42 %" in r.reason
+    assert (
+        "m.int8_nncf_acc.xml: abs rel 0.42 % vs fp32; m.int8_nncf.xml: abs rel 1.47 % vs fp32, over 1 %"
+        in r.reason
+    )
     assert auto.measured_int8(onnx) == {"openvino": 0.0042}
     auto.write_error_record(plain, {"abs_rel": 0.006})
     assert auto.resolve(onnx, features=f, installed=ALL).path == plain

@@ -243,6 +243,7 @@ def resolve(
         else:
             b = "openvino" if kind == "openvino_ir" else "torch"
         reason = f"{features.class_label}: {b} for precision {p} (as asked)"
+    tail = "".join(f"; {n}" for n in notes)  # measured int8 variants that do not run here, and why
     if p == "int8" and kind == "onnx":
         variant = files[b][0] if b in files else variant_path(path, b)
         return Resolved(
@@ -250,13 +251,11 @@ def resolve(
             "int8",
             variant,
             _float_hint(features) if b == "openvino" else "fp32",
-            f"{reason}; {variant.name}: abs rel {100 * int8.get(b, float('nan')):.2f} % vs fp32",
+            f"{reason}; {variant.name}: abs rel {100 * int8.get(b, float('nan')):.2f} % vs fp32{tail}",
             auto_b,
             auto_p,
         )
     hint = p if p in ("fp32", "bf16") else "fp32"
     if b == "onnxruntime":
         hint = "fp32"
-    if notes:  # measured int8 variants that do not run here, and why
-        reason = f"{reason}; {'; '.join(notes)}"
-    return Resolved(b, p, path, hint, reason, auto_b, auto_p)
+    return Resolved(b, p, path, hint, reason + tail, auto_b, auto_p)
