@@ -190,6 +190,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--calibration-frames", type=count(1), default=4, help="synthetic frames for the int8 ranges"
     )
     p.add_argument("--eval-frames", type=count(1), default=2, help="synthetic frames for the error vs fp32")
+    p.add_argument(
+        "--trained-eval-frames", type=count(1), default=8,
+        help="synthetic frames for the error vs fp32 of a trained (--ckpt) model: the error that decides int8",
+    )  # fmt: skip
     p.add_argument("--floor-size", type=count(256), default=4096, help="largest n of the n x n floor matmuls")
     p.add_argument(
         "--floor-reps", type=count(1), default=5, help="at most this many matmuls per floor (the best counts)"
@@ -295,17 +299,18 @@ def _combos(args, main_net, weights, workdir, log, trained=None):
     )
     main_width = main_net.config.decoder_channels
     main_size = (args.height, args.width)
-    yield (
-        ComboSpec(
-            args.model,
-            main_net,
-            main_size,
-            weights,
-            onnx_for(f"{args.model}_full", main_width, main_net),
-            **common,
-        ),
-        True,
+    trained_frames = max(args.eval_frames, args.trained_eval_frames)
+    main_spec = ComboSpec(
+        args.model,
+        main_net,
+        main_size,
+        weights,
+        onnx_for(f"{args.model}_full", main_width, main_net),
+        **common,
     )
+    if weights == "trained":
+        main_spec.eval_frames = trained_frames
+    yield main_spec, True
     if not args.sweep:
         return
     for name in csv(args.sweep_models):
@@ -332,6 +337,8 @@ def _combos(args, main_net, weights, workdir, log, trained=None):
                         continue
                     onnx = onnx_for(f"{name}_{head}", width, variant)
                     spec = ComboSpec(label, variant, size, w, onnx, **common)
+                    if w == "trained":
+                        spec.eval_frames = trained_frames
                     if args.sweep_precisions is not None:
                         spec.ort_precisions = ["fp32", *csv(args.sweep_precisions)]
                     spec.suffix = f" @{size[0]}x{size[1]}"

@@ -347,7 +347,7 @@ class ComboBuild:
         p.info.update(head_flops_share=self.info["head_flops_share"], experimental=spec.experimental)
         if predict is not None:
             errors = [depth_error(r, predict(f)) for r, f in zip(self.ref, self.eval_frames)]
-            p.info.update(merge_errors(errors))
+            p.info.update(merge_errors(errors), error_frames=len(errors))
         self._built.append((self._order.index((backend, precision)), p))
         release_memory()
         self.log(f"  built {p.label} ({time.perf_counter() - self._built_at:.0f} s, RSS {rss_gib():.1f} GiB)")

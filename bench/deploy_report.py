@@ -189,23 +189,37 @@ def int8_target(mine: dict[str, dict], cpu: dict) -> list[str]:
 
 def mark_auto(paths: dict[str, dict], features) -> None:
     """Per (model, size), the path `auto` runs (``auto``: true): int8 where an int8 path of that
-    model was measured on trained weights within 1 %, else the float choice."""
-    from depthnet.runtime.auto import installed_backends
+    model was measured on trained weights within 1 % and at least `INT8_MIN_GAIN` times faster
+    than the float path `auto` would run instead (`depthnet.runtime.auto`'s rule, on this run's
+    times), else that float path."""
+    from depthnet.runtime.auto import INT8_MIN_GAIN, installed_backends
     from depthnet.runtime.cpu import choose
 
+    installed = installed_backends()
+    float_choice = choose(features, installed, "onnx", set())
     groups: dict[tuple, list[str]] = {}
     for label, r in paths.items():
         if r["abs_rel"] is not None and not r.get("experimental"):
             groups.setdefault((r["model"], tuple(r["size"])), []).append(label)
     for labels in groups.values():
+        float_ms = next(
+            (
+                paths[k]["median_ms"]
+                for k in labels
+                if (paths[k]["backend"], paths[k]["precision"])
+                == (float_choice.backend, float_choice.precision)
+            ),
+            None,
+        )
         int8 = {
             paths[k]["backend"]
             for k in labels
             if paths[k]["precision"] == "int8"
             and paths[k]["weights"] == "trained"
             and paths[k]["abs_rel"] <= ABS_REL_OK
+            and (float_ms is None or paths[k]["median_ms"] * INT8_MIN_GAIN <= float_ms)
         }
-        c = choose(features, installed_backends(), "onnx", int8)
+        c = choose(features, installed, "onnx", int8)
         backend = {"openvino": "openvino", "onnxruntime": "onnxruntime"}[c.backend]
         match = [k for k in labels if paths[k]["backend"] == backend and paths[k]["precision"] == c.precision]
         if c.precision == "int8" and backend == "onnxruntime":

@@ -206,10 +206,27 @@ def test_deploy_bench_quick_at_a_tiny_size(tmp_path, capsys):
         result["auto"]["backend"],
         result["auto"]["precision"],
     )
+    # the trained model's error is measured on --trained-eval-frames (8), the random one's on 1
+    assert {
+        r["error_frames"] for r in paths.values() if r["abs_rel"] is not None and r["weights"] == "trained"
+    } == {8}
+    assert {
+        r["error_frames"] for r in paths.values() if r["abs_rel"] is not None and r["weights"] == "random"
+    } == {1}
+    # auto's rule on this run's times: int8 within 1 % and >= 1.05x the float path auto runs otherwise
+    float_ms = next(
+        r["median_ms"]
+        for r in paths.values()
+        if r["weights"] == "trained"
+        and (r["backend"], r["precision"]) == (main_auto["backend"], main_auto["precision"])
+    )
     trained_int8 = [
         r
         for r in paths.values()
-        if r["weights"] == "trained" and r["precision"] == "int8" and r["abs_rel"] <= 0.01
+        if r["weights"] == "trained"
+        and r["precision"] == "int8"
+        and r["abs_rel"] <= 0.01
+        and r["median_ms"] * 1.05 <= float_ms
     ]
     stand_in_auto = next(r for r in paths.values() if r.get("auto") and r["weights"] == "trained")
     assert (stand_in_auto["precision"] == "int8") == bool(trained_int8)
