@@ -384,7 +384,7 @@ def test_depthnet_quantize_calibrates_on_the_users_images(onnx_models, tmp_path,
     argv += ["--calibration-frames", "2", "--accuracy-frames", "1", "--eval-frames", "1"]
     assert run("quantize", argv + ["--runtime-precisions", "fp32", "--json", str(tmp_path / "r.json")]) == 0
     out = capsys.readouterr().out
-    assert "held-out frames of --images (0 unreadable files skipped)" in out, out
+    assert "held-out frames of --images (0 unreadable files or frames skipped)" in out, out
     (result,) = json.loads((tmp_path / "r.json").read_text()).values()
     assert result["fake_quantize"] > 0 and math.isfinite(result["abs_rel"])
     record = json.loads((tmp_path / "m.int8_nncf.error.json").read_text())

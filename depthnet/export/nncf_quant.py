@@ -2,7 +2,7 @@
 
     depthnet quantize model.onnx [--variants int8_nncf int8_nncf_acc] [--images DIR|GLOB|VIDEO ...]
         [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 16] [--size 480 640]
-        [--max-drop 0.01] [--runtime-precisions fp32 bf16] [--quantize-ends] [--json report.json]
+        [--max-drop 0.005] [--runtime-precisions fp32 bf16] [--quantize-ends] [--json report.json]
 
 Each variant is an OpenVINO IR next to the fp32 model (``model.int8_nncf.xml`` + ``.bin``) with
 the fp32 model's metadata and its own ``precision``; it runs on ``--backend openvino``:
@@ -22,9 +22,9 @@ the fp32 model's metadata and its own ``precision``; it runs on ``--backend open
 Frames: calibration on unaugmented frames of the train split, the accuracy control on the
 val split and the reported error on the test split (held out from both), all procedural
 rooms of `depthnet.synthetic` unless the caller passes other frames; ``--images`` takes the
-three disjoint sets from the user's own images and videos instead (`depthnet.export.variants.frames_from_images`:
-frames of the camera the model will see, the better calibration for a model trained on real data). The error is measured
-against the fp32 model run by ONNX Runtime (`depthnet.export.variants.depth_error`: abs rel
+three disjoint sets from the user's own images and videos instead
+(`depthnet.export.variants.frames_from_images`: frames of the camera the model will see, the
+better calibration for a model trained on real data). The error is measured against the fp32 model run by ONNX Runtime (`depthnet.export.variants.depth_error`: abs rel
 and the share of pixels within 1.25); a variant above ``RECOMMENDED_MAX_ABS_REL`` is marked
 not recommended. Only errors measured on trained weights say anything about accuracy.
 """
@@ -292,7 +292,7 @@ def main(argv=None) -> int:
         help="int8_nncf: plain post-training int8; int8_nncf_acc: layers that cost accuracy reverted to float",
     )  # fmt: skip
     p.add_argument(
-        "--images", nargs="+", metavar="DIR|GLOB|FILE",
+        "--images", nargs="+", metavar="DIR|GLOB|FILE|VIDEO",
         help="your own frames: images and videos (folders searched recursively, globs, files) for the "
         "calibration, the accuracy control and the held-out error, disjoint sets (default: procedural synthetic rooms)",
     )  # fmt: skip
@@ -300,11 +300,22 @@ def main(argv=None) -> int:
         "--size", type=int, nargs=2, default=[480, 640], metavar=("H", "W"),
         help="the frame size the variants are calibrated and measured at (the camera's)",
     )  # fmt: skip
-    p.add_argument("--calibration-frames", type=int, default=8, help="train-split frames for the ranges")
-    p.add_argument("--accuracy-frames", type=int, default=4, help="val-split frames for the accuracy control")
+    p.add_argument(
+        "--calibration-frames",
+        type=int,
+        default=8,
+        help="frames for the activation ranges (synthetic: train split)",
+    )
+    p.add_argument(
+        "--accuracy-frames",
+        type=int,
+        default=4,
+        help="frames for the accuracy control (synthetic: val split)",
+    )
     p.add_argument(
         "--eval-frames", type=int, default=16,
-        help="test-split frames for the reported error (the one auto reads: scenes vary, 4 frames can miss 1 %%)",
+        help="held-out frames for the reported error, the one auto reads (synthetic: test split; scenes vary, "
+        "4 frames can miss 1 %%)",
     )  # fmt: skip
     p.add_argument(
         "--max-drop", type=float, default=DEFAULT_MAX_DROP, help="accuracy control: abs rel vs fp32"
@@ -339,7 +350,7 @@ def main(argv=None) -> int:
             raise InputError(f"--images: {e}") from e
         for line in skipped:
             print(f"skipped an unreadable image: {line}", file=sys.stderr)
-        source = f"frames of --images ({len(skipped)} unreadable files skipped)"
+        source = f"frames of --images ({len(skipped)} unreadable files or frames skipped)"
     else:
         calib, accuracy, held_out = (
             sample_frames(n, h, w, args.seed, split=split)
