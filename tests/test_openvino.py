@@ -378,13 +378,14 @@ def test_depthnet_quantize_calibrates_on_the_users_images(onnx_models, tmp_path,
     frames_dir.mkdir()
     import cv2
 
-    for i, f in enumerate(sample_frames(4, 48, 72, split="test")):  # another size: resized to --size
+    for i, f in enumerate(sample_frames(3, 48, 72, split="test")):  # another size: resized to --size
         cv2.imwrite(str(frames_dir / f"frame_{i}.png"), f)
     argv = [str(model), "--images", str(frames_dir), "--variants", "int8_nncf", "--size", str(H), str(W)]
     argv += ["--calibration-frames", "2", "--accuracy-frames", "1", "--eval-frames", "1"]
     assert run("quantize", argv + ["--runtime-precisions", "fp32", "--json", str(tmp_path / "r.json")]) == 0
     out = capsys.readouterr().out
     assert "held-out frames of --images (0 unreadable files or frames skipped)" in out, out
+    assert "accuracy control on 0" in out  # 3 images suffice: the plain variant takes no accuracy frames
     (result,) = json.loads((tmp_path / "r.json").read_text()).values()
     assert result["fake_quantize"] > 0 and math.isfinite(result["abs_rel"])
     record = json.loads((tmp_path / "m.int8_nncf.error.json").read_text())

@@ -342,7 +342,10 @@ def main(argv=None) -> int:
     if args.json:
         check_output_path(args.json, "--json", replace=True)
     h, w = args.size
-    counts = (args.calibration_frames, args.accuracy_frames, args.eval_frames)
+    accuracy_frames = (
+        args.accuracy_frames if "int8_nncf_acc" in args.variants else 0
+    )  # only its search uses them
+    counts = (args.calibration_frames, accuracy_frames, args.eval_frames)
     if args.images:
         try:
             (calib, accuracy, held_out), skipped = frames_from_images(args.images, counts, h, w, args.seed)
