@@ -418,10 +418,15 @@ def main(argv=None) -> int:
         log(f"frame {h}x{w}, pedestrian box {[round(v) for v in box]}; detector: {det_desc}")
         rows = []
         for path in args.model or []:
+            timed: set[tuple[str, str]] = set()
             for asked in dict.fromkeys(args.precision):
                 model, backend, precision, det_backend, det_precision, line = user_model(
                     path, asked, args, workdir, frame.shape[:2]
                 )
+                if (backend, precision) in timed:  # auto chose what another --precision asks for
+                    log(f"{path} (--precision {asked}): {backend} {precision}, timed already")
+                    continue
+                timed.add((backend, precision))
                 log(f"{path} (--precision {asked}): {line}")
                 detector = YoloDetector(
                     det_path, threads=args.threads, backend=det_backend, precision=det_precision

@@ -92,15 +92,19 @@ def test_loop_bench_runs_a_model_file_as_the_ground_station_opens_it(tmp_path):
     argv = ["--model", str(onnx_path), "--size", "64", "96", "--detector-side", "64", "--runs", "1"]
     argv += ["--warmup", "0", "--threads", "1", "--json", str(out), "--out-md", str(md), "--seconds", "0"]
     assert _load().main(argv + ["--precision", "auto", "fp32"]) == 0
-    auto_row, fp32_row = json.loads(out.read_text())["rows"]
-    expected = resolve(onnx_path)
+    rows = json.loads(out.read_text())["rows"]
+    expected, fp32 = resolve(onnx_path), resolve(onnx_path, precision="fp32")
+    auto_row = rows[0]
     assert (auto_row["backend"], auto_row["precision"]) == (expected.backend, expected.precision)
     assert auto_row["choice"] == expected.line() and all(v > 0 for v in auto_row["median_ms"].values())
     assert f"| model.onnx ({expected.backend} {expected.precision}) |" in md.read_text()
     assert "backend and precision auto" in md.read_text()
-    assert (
-        fp32_row["precision"] == "fp32" and fp32_row["choice"] == resolve(onnx_path, precision="fp32").line()
-    )
+    # fp32 beside it, unless auto chose fp32 on this CPU: then it is not timed twice
+    if (fp32.backend, fp32.precision) == (expected.backend, expected.precision):
+        assert len(rows) == 1
+    else:
+        (fp32_row,) = rows[1:]
+        assert fp32_row["precision"] == "fp32" and fp32_row["choice"] == fp32.line()
 
 
 def test_loop_bench_names_a_missing_model_file(tmp_path, capsys):
