@@ -44,7 +44,7 @@ from depthnet.models import count_parameters
 from depthnet.runtime.cpu import detect, physical_cores  # noqa: F401  (physical_cores: for bench/deploy.py)
 from depthnet.runtime.frames import depth_at
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
-from depthnet.runtime.openvino_runtime import shared_core
+from depthnet.runtime.openvino_runtime import OV_PRECISIONS, shared_core
 from depthnet.runtime.torch_runtime import TorchDepthModel
 from depthnet.station.runner import RunnerOptions
 from depthnet.station.runner import run as run_ground_station
@@ -450,7 +450,7 @@ class ComboBuild:
                 ov_model, hint = shared_core().read_model(str(model_file)), "bf16"
                 kind = f"OpenVINO NNCF int8 ({n} calibration frames, the rest bf16)"
             else:
-                hint = {"fp32": "f32", "bf16": "bf16"}[precision]
+                hint = OV_PRECISIONS[precision]
                 ov_model, kind = read_ov_model(self.spec.onnx, self.net_size), f"OpenVINO {hint} hint"
             m = OpenVinoPath(ov_model, hint, self.fp32, self.threads)
         except Exception as e:

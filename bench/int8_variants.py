@@ -37,6 +37,7 @@ from depthnet.export.variants import sample_frames, time_interleaved  # noqa: E4
 from depthnet.runtime.auto import INT8_VARIANTS, error_record_path, resolve, variant_path  # noqa: E402
 from depthnet.runtime.cpu import detect  # noqa: E402
 from depthnet.runtime.onnx_runtime import OnnxDepthModel  # noqa: E402
+from depthnet.runtime.openvino_runtime import OV_PRECISIONS  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,7 +139,7 @@ def profiles(model: Path, rows: dict[str, dict], size, threads) -> dict[str, dic
         r = rows[label]
         m = shared_core().read_model(r["file"])
         m.reshape({m.input(0): ov.PartialShape(list(x.shape))})
-        hint = r["float_hint"]
+        hint = OV_PRECISIONS[r["float_hint"]]  # fp32 -> OpenVINO's f32
         compiled = OpenVinoPath(m, hint, onnx, threads or os.cpu_count() or 1, perf_count=True)
         out[label] = ov_profile(compiled, x)
     return out

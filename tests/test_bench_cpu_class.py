@@ -3,24 +3,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+from bench_utils import load_bench
 
 pytest.importorskip("torch")
 pytest.importorskip("openvino")
 pytest.importorskip("nncf")
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("bench_cpu_class", ROOT / "bench" / "cpu_class.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="module")
@@ -39,9 +32,12 @@ def trained(tmp_path_factory):
 def test_cpu_class_smoke_runs_every_step(trained, tmp_path, capsys):
     ckpt, onnx = trained
     out = tmp_path / "report"
-    assert _load().main(["--ckpt", str(ckpt), "--onnx", str(onnx), "--out", str(out), "--smoke"]) == 0
+    assert (
+        load_bench("cpu_class").main(["--ckpt", str(ckpt), "--onnx", str(onnx), "--out", str(out), "--smoke"])
+        == 0
+    )
     result = json.loads((out / "summary.json").read_text())
-    assert [s["step"] for s in result["steps"]] == list(_load().STEPS)
+    assert [s["step"] for s in result["steps"]] == list(load_bench("cpu_class").STEPS)
     assert all(s["rc"] == 0 and s["wall_s"] > 0 for s in result["steps"]), result["steps"]
     info = json.loads((out / "info.json").read_text())  # depthnet info's record, stdout alone
     assert info["cpu"]["class_label"] == result["cpu"]["class_label"], info
@@ -56,7 +52,7 @@ def test_cpu_class_smoke_runs_every_step(trained, tmp_path, capsys):
 
 def test_cpu_class_refuses_bad_input_before_the_work(trained, tmp_path, capsys):
     ckpt, onnx = trained
-    bench = _load()
+    bench = load_bench("cpu_class")
     for argv, message in (
         (["--ckpt", str(tmp_path / "none.pt"), "--onnx", str(onnx)], "--ckpt: "),
         (["--ckpt", str(ckpt), "--onnx", str(ckpt)], "--onnx: "),

@@ -3,12 +3,12 @@ only as far as they must hold on any machine)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
 
 import pytest
+from bench_utils import load_bench
 
 pytest.importorskip("torch")
 pytest.importorskip("onnx")
@@ -16,19 +16,12 @@ pytest.importorskip("onnx")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load():
-    spec = importlib.util.spec_from_file_location("bench_loop", ROOT / "bench" / "loop.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_loop_bench_times_every_stage(tmp_path):
     out, md = tmp_path / "loop.json", tmp_path / "loop.md"
     argv = ["--models", "depthnet_b0", "--size", "64", "96", "--detector-side", "64", "--backend", "onnx"]
     argv += ["--runs", "1", "--warmup", "0", "--threads", "1", "--json", str(out), "--out-md", str(md)]
     argv += ["--seconds", "0"]
-    assert _load().main(argv) == 0
+    assert load_bench("loop").main(argv) == 0
     result = json.loads(out.read_text())
     (row,) = result["rows"]
     assert row["model"] == "depthnet_b0" and result["size"] == [64, 96]
@@ -45,7 +38,7 @@ def test_loop_bench_reports_the_rates_of_both_depth_modes(tmp_path):
     argv = ["--models", "depthnet_b0", "--size", "64", "96", "--detector-side", "64", "--backend", "onnx"]
     argv += ["--runs", "1", "--warmup", "0", "--threads", "1", "--json", str(out), "--out-md", str(md)]
     argv += ["--seconds", "1", "--fps", "10", "--setpoint-hz", "10"]
-    assert _load().main(argv) == 0
+    assert load_bench("loop").main(argv) == 0
     (row,) = json.loads(out.read_text())["rows"]
     assert [r["mode"] for r in row["rates"]] == ["every", "newest"]
     for r in row["rates"]:
@@ -61,7 +54,7 @@ def test_stand_in_detector_has_the_v8_layout_and_yolov8n_flops():
     torch = pytest.importorskip("torch")
     from depthnet.models import count_flops
 
-    net = _load().StandInYolo().eval()
+    net = load_bench("loop").StandInYolo().eval()
     x = torch.zeros(1, 3, 640, 640)
     assert tuple(net(x).shape) == (1, 84, 8400)
     assert count_flops(net, x) / 1e9 == pytest.approx(8.7, rel=0.05)  # ultralytics: YOLOv8n 8.7 GFLOPs
@@ -73,7 +66,7 @@ def test_loop_bench_runs_depth_and_detector_on_openvino(tmp_path):
     argv = ["--models", "depthnet_b0", "--size", "64", "96", "--detector-side", "64", "--backend", "openvino"]
     argv += ["--runs", "1", "--warmup", "0", "--threads", "1", "--json", str(out), "--precision", "fp32"]
     argv += ["--seconds", "0"]
-    assert _load().main(argv) == 0
+    assert load_bench("loop").main(argv) == 0
     (row,) = json.loads(out.read_text())["rows"]
     assert row["backend"] == "openvino" and row["precision"] == "fp32"
     assert row["providers"][0].startswith("OpenVINO") and all(v > 0 for v in row["median_ms"].values())
@@ -91,7 +84,7 @@ def test_loop_bench_runs_a_model_file_as_the_ground_station_opens_it(tmp_path):
     out, md = tmp_path / "loop.json", tmp_path / "loop.md"
     argv = ["--model", str(onnx_path), "--size", "64", "96", "--detector-side", "64", "--runs", "1"]
     argv += ["--warmup", "0", "--threads", "1", "--json", str(out), "--out-md", str(md), "--seconds", "0"]
-    assert _load().main(argv + ["--precision", "auto", "fp32"]) == 0
+    assert load_bench("loop").main(argv + ["--precision", "auto", "fp32"]) == 0
     rows = json.loads(out.read_text())["rows"]
     expected, fp32 = resolve(onnx_path), resolve(onnx_path, precision="fp32")
     auto_row = rows[0]
@@ -109,5 +102,5 @@ def test_loop_bench_runs_a_model_file_as_the_ground_station_opens_it(tmp_path):
 
 def test_loop_bench_names_a_missing_model_file(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
-        _load().main(["--model", str(tmp_path / "nope.onnx"), "--seconds", "0"])
+        load_bench("loop").main(["--model", str(tmp_path / "nope.onnx"), "--seconds", "0"])
     assert exc.value.code == 2 and "nope.onnx: no such file or folder" in capsys.readouterr().err

@@ -3,26 +3,19 @@ lose its minutes to a broken script. Structure only; timings are never asserted.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
 
 import pytest
+from bench_utils import load_bench
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_gpu_latency_runs_on_cpu(tmp_path):
     out = tmp_path / "latency.json"
-    rc = _load("gpu_latency").main(
+    rc = load_bench("gpu_latency").main(
         [
             "--device",
             "cpu",
@@ -48,7 +41,7 @@ def test_gpu_latency_runs_on_cpu(tmp_path):
 
 
 def test_train_step_bench_child_measures_a_step():
-    result = _load("train_step").measure(
+    result = load_bench("train_step").measure(
         "depthnet_b0", "fp32", batch=1, crop=(64, 96), steps=1, warmup=1, device="cpu"
     )
     assert result["model"] == "depthnet_b0" and result["images_per_s"] > 0 and result["peak_mib"] >= 0
@@ -58,7 +51,7 @@ def test_train_step_bench_child_measures_a_step():
 def test_train_step_json_records_the_cpu(tmp_path):
     out = tmp_path / "forecast.json"
     argv = ["--forecast-memory", "--models", "depthnet_b0", "--modes", "fp32", "--batch", "2"]
-    assert _load("train_step").main([*argv, "--crop", "64", "96", "--json", str(out)]) == 0
+    assert load_bench("train_step").main([*argv, "--crop", "64", "96", "--json", str(out)]) == 0
     result = json.loads(out.read_text())
     assert result["cpu_features"]["class_label"] and [r["model"] for r in result["rows"]] == ["depthnet_b0"]
 
@@ -67,7 +60,7 @@ def test_train_memory_forecast_counts_per_sample_activations():
     """The CPU memory forecast behind the 24 GB question: saved activations grow linearly with
     the batch, bf16 autocast and activation checkpointing keep less per sample, the training
     state is 16 B/param, and the forecast is state + fixed + batch x per sample."""
-    bench = _load("train_step")
+    bench = load_bench("train_step")
 
     def saved(mode, batch):
         return bench.saved_activation_bytes("depthnet_b0", mode, batch=batch, crop=(64, 96))["saved_bytes"]
@@ -116,7 +109,7 @@ def test_deploy_bench_records_every_path_with_its_floor_error_and_recommendation
         "--out-md",
         str(md),
     ]
-    assert _load("deploy").main(argv) == 0
+    assert load_bench("deploy").main(argv) == 0
     result = json.loads(out.read_text())
     assert "fp32" in result["peaks"] and all(v > 0 for v in result["peaks"].values())
     assert result["machine"]["cpu"] and len(result["load_average"]) == 2
@@ -173,7 +166,7 @@ def test_deploy_bench_quick_at_a_tiny_size(tmp_path, capsys):
     argv = ["--quick", "--model", "glpdepth_b0", "--height", "64", "--width", "96", "--ckpt", str(ckpt)]
     argv += ["--no-glpn", "--runs", "1", "--floor-size", "256", "--floor-max-s", "0.05"]
     argv += ["--workdir", str(tmp_path), "--json", str(out)]
-    assert _load("deploy").main(argv) == 0
+    assert load_bench("deploy").main(argv) == 0
     printed = capsys.readouterr().out
     for stage in range(1, 6):
         assert f"stage {stage}/5" in printed
@@ -235,7 +228,7 @@ def test_deploy_bench_quick_at_a_tiny_size(tmp_path, capsys):
 
 
 def test_deploy_bench_ckpt_stands_in_for_the_model_of_its_name(tmp_path, capsys):
-    bench = _load("deploy")
+    bench = load_bench("deploy")
     ckpt = _tiny_checkpoint(tmp_path)
     args = bench.parse(["--quick", "--ckpt", str(ckpt)])  # --quick: depthnet_b4, depthnet_b0 swept
     assert bench.load_trained(args).config.decoder_channels == 16 and args.model == "depthnet_b4"
@@ -253,7 +246,7 @@ def test_deploy_bench_ckpt_stands_in_for_the_model_of_its_name(tmp_path, capsys)
 
 
 def test_deploy_bench_recommends_int8_only_on_trained_weights():
-    bench = _load("deploy")
+    bench = load_bench("deploy")
 
     def rec(ms, precision, abs_rel, weights="random", model="m"):
         return {
@@ -283,7 +276,7 @@ def test_deploy_bench_recommends_int8_only_on_trained_weights():
 
 
 def test_deploy_bench_profile_groups():
-    paths = _load("deploy_paths")
+    paths = load_bench("deploy_paths")
     assert paths.group_of("/model/encoder/block3.12/attn/q/MatMul") == "encoder/block3"
     assert paths.group_of("/model/decoder/head/head.0/Conv") == "decoder/head"
     assert paths.group_of("Multiply_123") == "other"
@@ -313,14 +306,14 @@ def test_deploy_bench_profile_groups():
 )
 def test_counts_that_measure_nothing_are_refused(script, argv, option, capsys):
     with pytest.raises(SystemExit) as exit_info:
-        _load(script).main(argv)
+        load_bench(script).main(argv)
     assert exit_info.value.code == 2 and option in capsys.readouterr().err
 
 
 def test_train_step_bench_shows_its_childs_error(capsys):
     """A child that fails (here an unknown model) prints its own error, not a CalledProcessError."""
     argv = ["--models", "nope_b0", "--modes", "fp32", "--batch", "1", "--crop", "64", "96", "--steps", "1"]
-    assert _load("train_step").main([*argv, "--warmup", "0"]) == 1
+    assert load_bench("train_step").main([*argv, "--warmup", "0"]) == 1
     err = capsys.readouterr().err
     assert "nope_b0 fp32: FAILED, exit status 1" in err and "unknown model name 'nope_b0'" in err
 
@@ -338,8 +331,8 @@ def test_deploy_bench_quantiser_runs_both_kinds_in_children_and_names_a_failure(
     from depthnet.export.exporter import export_onnx
     from depthnet.models import build_model
 
-    _load("deploy")  # puts bench/ on sys.path
-    jobs = _load("int8_jobs")
+    load_bench("deploy")  # puts bench/ on sys.path
+    jobs = load_bench("int8_jobs")
     torch.manual_seed(0)
     src = tmp_path / "tiny.onnx"
     export_onnx(build_model("depthnet_b0", decoder_channels=16).eval(), src)
@@ -396,7 +389,7 @@ def test_int8_variants_bench_times_the_variants_beside_a_model(tmp_path, capsys)
         calibration_frames=sample_frames(2, 64, 96, seed=0, split="train"),
         eval_frames=sample_frames(1, 64, 96, seed=0, split="test"),
     )
-    bench = _load("int8_variants")
+    bench = load_bench("int8_variants")
     out = tmp_path / "variants.json"
     argv = [
         str(src),
@@ -436,5 +429,13 @@ def test_int8_variants_bench_times_the_variants_beside_a_model(tmp_path, capsys)
     for prof in profs.values():
         assert prof["layers_ms"] > 0 and "Convolution" in prof["by_type"]
         assert any(g.startswith("encoder/") for g in prof["by_module"])
+    # as on a CPU without native bf16: fp32 the fastest float path and the int8 variant's float layers
+    as_avx2 = {k: dict(r) for k, r in rows.items()}
+    as_avx2["OpenVINO fp32"]["median_ms"] = 0.0
+    for r in as_avx2.values():
+        if r["backend"] == "openvino" and r["precision"] == "int8":
+            r["float_hint"] = "fp32"
+    profs = bench.profiles(src, as_avx2, (64, 96), 1)
+    assert "OpenVINO fp32" in profs and all(p["layers_ms"] > 0 for p in profs.values())
     assert bench.main([str(tmp_path / "model.pt")]) == 2
     assert "not an ONNX file" in capsys.readouterr().err

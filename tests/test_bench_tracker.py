@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from bench_utils import load_bench
 
 
 def test_tracker_bench_rows_and_json(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("bench_tracker", ROOT / "bench" / "tracker.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_bench("tracker")
     assert len(bench.scene(4, 10)) == 10 and all(len(f) <= 4 for f in bench.scene(4, 10))
     out = tmp_path / "t.json"
     assert bench.main(["--boxes", "1", "3", "--frames", "8", "--runs", "1", "--json", str(out)]) == 0
