@@ -447,8 +447,9 @@ class ComboBuild:
         try:
             if precision == "int8":
                 n = len(self.calib_frames)
-                ov_model, hint = shared_core().read_model(str(model_file)), "bf16"
-                kind = f"OpenVINO NNCF int8 ({n} calibration frames, the rest bf16)"
+                float_layers = "bf16" if detect().native_bf16 else "fp32"  # the CPU's float, as auto runs it
+                ov_model, hint = shared_core().read_model(str(model_file)), OV_PRECISIONS[float_layers]
+                kind = f"OpenVINO NNCF int8 ({n} calibration frames, the rest {float_layers})"
             else:
                 hint = OV_PRECISIONS[precision]
                 ov_model, kind = read_ov_model(self.spec.onnx, self.net_size), f"OpenVINO {hint} hint"
