@@ -24,7 +24,8 @@ val split and the reported error on the test split (held out from both), all pro
 rooms of `depthnet.synthetic` unless the caller passes other frames; ``--images`` takes the
 three disjoint sets from the user's own images and videos instead
 (`depthnet.export.variants.frames_from_images`: frames of the camera the model will see, the
-better calibration for a model trained on real data). The error is measured against the fp32 model run by ONNX Runtime (`depthnet.export.variants.depth_error`: abs rel
+better calibration for a model trained on real data). The error is measured against the fp32
+model run by ONNX Runtime (`depthnet.export.variants.depth_error`: abs rel
 and the share of pixels within 1.25); a variant above ``RECOMMENDED_MAX_ABS_REL`` is marked
 not recommended. Only errors measured on trained weights say anything about accuracy.
 """
@@ -342,9 +343,8 @@ def main(argv=None) -> int:
     if args.json:
         check_output_path(args.json, "--json", replace=True)
     h, w = args.size
-    accuracy_frames = (
-        args.accuracy_frames if "int8_nncf_acc" in args.variants else 0
-    )  # only its search uses them
+    # the accuracy-control frames serve only the accuracy-aware variant's search
+    accuracy_frames = args.accuracy_frames if "int8_nncf_acc" in args.variants else 0
     counts = (args.calibration_frames, accuracy_frames, args.eval_frames)
     if args.images:
         try:
@@ -352,7 +352,7 @@ def main(argv=None) -> int:
         except (FileNotFoundError, ValueError) as e:  # found before the work, named as the flag
             raise InputError(f"--images: {e}") from e
         for line in skipped:
-            print(f"skipped an unreadable image: {line}", file=sys.stderr)
+            print(f"skipped an unreadable image or frame: {line}", file=sys.stderr)
         source = f"frames of --images ({len(skipped)} unreadable files or frames skipped)"
     else:
         calib, accuracy, held_out = (

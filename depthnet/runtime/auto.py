@@ -88,7 +88,7 @@ def speed_record(cpu_class: str, int8_ms: float, float_ms: float, float_path: st
     }
 
 
-def slower_than_float(record: dict[str, Any], cpu_class: str | None) -> str | None:
+def not_fast_enough(record: dict[str, Any], cpu_class: str | None) -> str | None:
     """Why a variant does not run on this CPU class although its error is within the bound: its
     record's speed was measured on this class and is less than `INT8_MIN_GAIN` times float's;
     else None."""
@@ -116,7 +116,7 @@ def measured_int8_files(
     """Backend -> (file, abs rel) of the first int8 variant beside `onnx_path` (in the order of
     `INT8_VARIANTS`) whose error was measured and is within `INT8_MAX_ABS_REL`; a variant
     without a readable record is not counted, nor one over the bound, nor, given `cpu_class`, one
-    whose record says it was not fast enough on a CPU of that class (`slower_than_float`); why a
+    whose record says it was not fast enough on a CPU of that class (`not_fast_enough`); why a
     measured variant does not run goes to `notes`."""
     out = {}
     for backend, variants in INT8_VARIANTS.items():
@@ -136,7 +136,7 @@ def measured_int8_files(
                         f"{variant.name}: abs rel {100 * abs_rel:.2f} % vs fp32, over {100 * INT8_MAX_ABS_REL:g} %"
                     )
                 continue
-            slow = slower_than_float(data, cpu_class) if isinstance(data, dict) else None
+            slow = not_fast_enough(data, cpu_class) if isinstance(data, dict) else None
             if slow is not None:
                 if notes is not None:
                     notes.append(f"{variant.name}: {slow}")
