@@ -23,8 +23,8 @@ as its own process with its log under ``--out``:
 
 ``--out/summary.md`` lists each step's command, exit status and wall time and the CPU line, and
 each step's JSON lies beside it; a failing step is reported and the next one runs. ``--smoke``
-runs every step at 64x96 with one round (about a minute): a check that the chain works on this
-machine before the real run (about 12 minutes on 2 cores). Nothing is downloaded: the
+runs every step at 64x96 with one round (under two minutes): a check that the chain works on this
+machine before the real run (10 minutes on the 2-core EPYC of docs/benchmarks.md). Nothing is downloaded: the
 checkpoint and the model are the ones you point to.
 """
 
@@ -40,7 +40,7 @@ from pathlib import Path
 
 BENCH = Path(__file__).resolve().parent
 STEPS = ("info", "quantize", "int8_variants", "quick", "loop_model", "loop_random")
-SMOKE = {  # 64x96, one round: every step in about a minute (tests/test_bench_cpu_class.py)
+SMOKE = {  # 64x96, one round: every step in under two minutes (tests/test_bench_cpu_class.py)
     "quantize": [
         "--size",
         "64",
@@ -119,7 +119,7 @@ def main(argv=None) -> int:
     p.add_argument("--onnx", required=True, help="the same model exported (the quickstart's model.onnx)")
     p.add_argument("--out", default="cpu_class_report", help="folder for the logs, JSONs and summary.md")
     p.add_argument("--skip", default="", help=f"comma-separated steps to leave out, of {', '.join(STEPS)}")
-    p.add_argument("--smoke", action="store_true", help="every step at 64x96, one round (about a minute)")
+    p.add_argument("--smoke", action="store_true", help="every step at 64x96, one round (under two minutes)")
     args = p.parse_args(argv)
     skip = {s for s in args.skip.split(",") if s}
     if skip - set(STEPS):
