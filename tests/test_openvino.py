@@ -338,7 +338,7 @@ def test_frames_from_images_are_disjoint_resized_and_skip_an_unreadable_file(tmp
         frames_from_images([tmp_path / "seq"], (10, 1, 1), H, W)
     with pytest.raises(FileNotFoundError, match="nope: no such file or folder"):
         image_files([tmp_path / "nope"])
-    with pytest.raises(FileNotFoundError, match="no image or video files"):
+    with pytest.raises(FileNotFoundError, match=r"\*.bmp: no file matches"):
         image_files([str(tmp_path / "seq" / "*.bmp")])
 
 

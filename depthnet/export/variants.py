@@ -8,7 +8,6 @@ metadata and its own ``precision``.
 from __future__ import annotations
 
 import contextlib
-import glob
 import logging
 import math
 import time
@@ -131,25 +130,17 @@ def sample_frames(
 
 
 def image_files(specs: Sequence[str | Path]) -> list[Path]:
-    """The image and video files of each spec (a file, a folder searched recursively, or a
-    glob), sorted and each once; FileNotFoundError naming a spec that gives none."""
-    from depthnet.runtime.frames import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS
+    """The image and video files of each spec (`depthnet.runtime.frames.media_files`: a file,
+    a folder searched recursively, or a glob), sorted and each once; FileNotFoundError naming
+    a spec that gives none."""
+    from depthnet.runtime.frames import media_files
 
-    media = IMAGE_EXTENSIONS + VIDEO_EXTENSIONS
     found: dict[Path, Path] = {}
     for spec in specs:
-        path = Path(spec)
-        if path.is_dir():
-            files = sorted(f for f in path.rglob("*") if f.is_file() and f.suffix.lower() in media)
-        elif path.is_file():
-            files = [path]
-        elif set("*?[") & set(str(spec)):
-            files = sorted(Path(f) for f in glob.glob(str(spec), recursive=True) if Path(f).is_file())
-        else:
-            raise FileNotFoundError(f"{spec}: no such file or folder")
-        if not files:
-            raise FileNotFoundError(f"{spec}: no image or video files ({', '.join(media)})")
-        for f in files:
+        files, reason = media_files(spec)
+        if reason:
+            raise FileNotFoundError(reason)
+        for f, _ in files:
             found.setdefault(f.resolve(), f)
     return list(found.values())
 

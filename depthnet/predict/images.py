@@ -25,7 +25,6 @@ file is written). Torch-free with an ONNX model.
 from __future__ import annotations
 
 import argparse
-import glob
 import math
 import sys
 import tempfile
@@ -37,18 +36,17 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from depthnet.api import IMAGE_EXTENSIONS, ImageError, load, read_image
+from depthnet.api import ImageError, load, read_image
 from depthnet.camera import depth_to_mm_uint16
 from depthnet.errors import ModelInputError, ProviderUnavailableError, error_line
 from depthnet.predict.pointcloud import backproject, camera_matrix, write_ply
-from depthnet.runtime.frames import VIDEO_EXTENSIONS, as_bgr
+from depthnet.runtime.frames import VIDEO_EXTENSIONS, as_bgr, media_files
 from depthnet.viz import COLORMAPS, colorize_depth, open_video_writer
 
 __all__ = ["FORMATS", "VIDEO_EXTENSIONS", "build_parser", "colorbar_image", "main", "nice_step"]
 
 FORMATS = ("png16", "npy", "color", "ply")
 SUFFIXES = {"png16": ".depth.png", "npy": ".depth.npy", "color": ".color.png", "ply": ".ply"}
-_MAGIC = set("*?[")
 
 EXIT_OK, EXIT_NOTHING, EXIT_USAGE = 0, 1, 2
 PROG = "depthnet predict"
@@ -115,21 +113,6 @@ class Report:
     runtime: str = ""  # the backend and precision that ran, and why (``auto``)
 
 
-def _is_media(path: Path) -> bool:
-    return path.suffix.lower() in IMAGE_EXTENSIONS + VIDEO_EXTENSIONS
-
-
-def _glob_root(pattern: str) -> Path:
-    """The leading folders of a glob pattern that hold no wildcard."""
-    parts = Path(pattern).parts
-    fixed = []
-    for part in parts[:-1]:
-        if _MAGIC & set(part):
-            break
-        fixed.append(part)
-    return Path(*fixed) if fixed else Path(".")
-
-
 def expand_inputs(specs: Sequence[str]) -> tuple[list[Item], list[str]]:
     """The files of each ``--input`` (a file, a folder searched recursively, or a glob) with the
     output stem that mirrors its place under the folder / glob root; plus the specs that match
@@ -137,22 +120,10 @@ def expand_inputs(specs: Sequence[str]) -> tuple[list[Item], list[str]]:
     found: list[tuple[Path, Path]] = []
     missing: list[str] = []
     for spec in specs:
-        path = Path(spec)
-        if path.is_dir():
-            files = sorted(p for p in path.rglob("*") if p.is_file() and _is_media(p))
-            found += [(p, p.relative_to(path)) for p in files]
-            if not files:
-                missing.append(f"{spec}: no image or video files")
-        elif path.is_file():
-            found.append((path, Path(path.name)))
-        elif _MAGIC & set(spec):
-            root = _glob_root(spec)
-            files = sorted(Path(p) for p in glob.glob(spec, recursive=True) if Path(p).is_file())
-            found += [(p, p.relative_to(root)) for p in files]
-            if not files:
-                missing.append(f"{spec}: no file matches")
-        else:
-            missing.append(f"{spec}: no such file or folder")
+        files, reason = media_files(spec)
+        found += files
+        if reason:
+            missing.append(reason)
     seen: set[Path] = set()
     unique = []
     for p, rel in found:  # the same file through two specs is done once

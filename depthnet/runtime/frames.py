@@ -9,7 +9,9 @@ the frame's size; the depth comes back at the network size and is resized to the
 
 from __future__ import annotations
 
+import glob
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -115,6 +117,47 @@ def depth_at(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 #: video file suffixes read frame by frame (by OpenCV) by `depthnet predict` and `depthnet quantize --images`
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
+
+
+def is_media(path: Path) -> bool:
+    """Whether ``path`` has an image or a video suffix (`IMAGE_EXTENSIONS`, `VIDEO_EXTENSIONS`)."""
+    return path.suffix.lower() in IMAGE_EXTENSIONS + VIDEO_EXTENSIONS
+
+
+def media_files(spec: str | Path) -> tuple[list[tuple[Path, Path]], str | None]:
+    """The files one input spec names, sorted: a file; a folder, searched recursively for image
+    and video files; or a glob (``*``, ``?``, ``[``; ``**`` recursive), every file it matches.
+    Each file comes with its path relative to the spec's root (the folder, or the glob's leading
+    folders without a wildcard; a file's own name). The second item is the reason a spec gives
+    no file (``"<spec>: no such file or folder"``), else None."""
+    path = Path(spec)
+    if path.is_dir():
+        files = sorted(p for p in path.rglob("*") if p.is_file() and is_media(p))
+        if not files:
+            return [], f"{spec}: no image or video files ({', '.join(IMAGE_EXTENSIONS + VIDEO_EXTENSIONS)})"
+        return [(p, p.relative_to(path)) for p in files], None
+    if path.is_file():
+        return [(path, Path(path.name))], None
+    if _GLOB_MAGIC & set(str(spec)):
+        root = _glob_root(str(spec))
+        files = sorted(Path(p) for p in glob.glob(str(spec), recursive=True) if Path(p).is_file())
+        if not files:
+            return [], f"{spec}: no file matches"
+        return [(p, p.relative_to(root)) for p in files], None
+    return [], f"{spec}: no such file or folder"
+
+
+_GLOB_MAGIC = set("*?[")
+
+
+def _glob_root(pattern: str) -> Path:
+    """The leading folders of a glob pattern that hold no wildcard."""
+    fixed = []
+    for part in Path(pattern).parts[:-1]:
+        if _GLOB_MAGIC & set(part):
+            break
+        fixed.append(part)
+    return Path(*fixed) if fixed else Path(".")
 
 
 #: the smallest height and width of a frame (`as_bgr`)
