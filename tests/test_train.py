@@ -5,6 +5,7 @@ precision / accumulation / memory switches."""
 from __future__ import annotations
 
 import json
+import logging
 import warnings
 
 import pytest
@@ -168,6 +169,29 @@ def test_exception_mid_run_writes_last_checkpoint(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="simulated"):
         _train(tmp_path, "trainer.ckpt_every_steps=100")
     assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["step"] == 1
+
+
+def test_interruption_inside_an_optimizer_update_keeps_the_last_regular_save(tmp_path, monkeypatch, caplog):
+    """Ctrl-C inside ``optimizer.step`` of update 4: the parameters are half-written, so nothing
+    is saved over last.pt (the regular save of step 2 stays) and the log says which step it holds."""
+    real, calls = torch.optim.AdamW.step, {"n": 0}
+
+    def step(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", step)
+    with caplog.at_level(logging.WARNING, logger="depthnet"), pytest.raises(KeyboardInterrupt):
+        _train(tmp_path, *RESUME)
+    last = tmp_path / "checkpoints" / "last.pt"
+    assert load_checkpoint(last)["step"] == 2
+    assert (
+        f"interrupted in the middle of update 4: not saved (its parameters are half-written); {last} holds step 2"
+        in caplog.text
+    )
+    assert "interrupted at step" not in caplog.text
 
 
 def test_resume_refuses_a_weights_only_checkpoint(finished_run, tmp_path):

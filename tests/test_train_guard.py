@@ -10,6 +10,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -232,8 +233,13 @@ def test_sigterm_saves_the_last_completed_step_and_exits_143(tmp_path):
             proc.wait()
     assert proc.returncode == EXIT_SIGTERM == 143, output[-3000:]
     assert "Traceback" not in output
-    line = next(ln for ln in output.splitlines() if "interrupted at step" in ln)
-    step = int(line.split("interrupted at step ")[1].split(":")[0])
+    # the signal lands between steps (the last completed one is saved) or inside an optimizer
+    # update (nothing is saved; the log names the step the last regular save holds)
+    found = re.search(
+        r"interrupted at step (\d+): |interrupted in the middle of update \d+: .* holds step (\d+)", output
+    )
+    assert found, output[-3000:]
+    step = int(found.group(1) or found.group(2))
     ckpt = load_checkpoint(last)
     assert ckpt["step"] == step >= 1
     data = ckpt["data_state"]  # 4 steps per epoch: the data counters agree with the step

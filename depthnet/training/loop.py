@@ -379,8 +379,22 @@ def fit(run: Run, state: TrainState, progress: tqdm) -> dict[str, Any]:
 
 def save_on_interruption(run: Run, state: TrainState, start_step: int) -> None:
     """last.pt of the last completed step, when this process advanced the run and is not
-    in the middle of an update."""
-    if not (run.consistent and state.step > start_step):
+    in the middle of an update (then the parameters are half-written: nothing is saved, and
+    the log names the checkpoint that stays)."""
+    if state.step <= start_step:
+        return
+    if not run.consistent:
+        last = run.ckpt_dir / "last.pt"
+        kept = (
+            f"{last} holds step {run.last_saved[0]}"
+            if run.last_saved is not None and last.is_file()
+            else "this process wrote no checkpoint yet"
+        )
+        log.warning(
+            "interrupted in the middle of update %d: not saved (its parameters are half-written); %s",
+            state.step + 1,
+            kept,
+        )
         return
     path = save_training_checkpoint(run, state, run.ckpt_dir / "last.pt")
     if path is not None:
