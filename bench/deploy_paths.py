@@ -447,7 +447,7 @@ class ComboBuild:
         try:
             if precision == "int8":
                 n = len(self.calib_frames)
-                float_layers = "bf16" if detect().native_bf16 else "fp32"  # the CPU's float, as auto runs it
+                float_layers = detect().float_precision  # the CPU's float, as auto runs it
                 ov_model, hint = shared_core().read_model(str(model_file)), OV_PRECISIONS[float_layers]
                 kind = f"OpenVINO NNCF int8 ({n} calibration frames, the rest {float_layers})"
             else:

@@ -397,7 +397,7 @@ def main(argv=None) -> int:
     import onnxruntime as ort
 
     features = detect()
-    float_precision = "bf16" if features.native_bf16 else "fp32"
+    float_precision = features.float_precision
     machine = (
         f"{cpu_name()} ({features.class_label}), {os.cpu_count()} logical CPUs; "
         f"torch {torch.__version__}, onnxruntime {ort.__version__}, threads {args.threads or 'default'}; "

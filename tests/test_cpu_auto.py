@@ -60,6 +60,8 @@ def test_each_cpu_class_is_named_with_its_native_features():
         "ARM I8MM",
         "SVE",
     )
+    # the float precision auto runs: bf16 only where the CPU has it natively
+    assert [f.float_precision for f in (amx, zen5, avx2, arm)] == ["bf16", "bf16", "fp32", "bf16"]
     assert avx2.lacks("bf16") == "AMX-BF16 or AVX512-BF16" and zen5.lacks("bf16") is None
     assert avx2.lacks("fp32") is None and avx2.lacks("int8") is None  # int8 runs, only without dot products
     # AVX-512 without BF16 (Skylake-SP): its own class, bf16 emulated

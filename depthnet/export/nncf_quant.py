@@ -204,7 +204,7 @@ class SpeedReference:
 
         features = detect()
         self.cpu_class = features.class_label
-        self.hint = "bf16" if features.native_bf16 else "fp32"
+        self.hint = features.float_precision
         self.size = tuple(size)
         self.float = OpenVinoDepthModel(fp32_path, self.hint, size=self.size, cache=False)
 

@@ -184,10 +184,6 @@ class Resolved:
         }
 
 
-def _float_hint(features: CpuFeatures) -> str:
-    return "bf16" if features.native_bf16 else "fp32"
-
-
 def resolve(
     model_path: str | Path,
     backend: str | None = AUTO,
@@ -250,7 +246,7 @@ def resolve(
             b,
             "int8",
             variant,
-            _float_hint(features) if b == "openvino" else "fp32",
+            features.float_precision if b == "openvino" else "fp32",
             f"{reason}; {variant.name}: abs rel {100 * int8.get(b, float('nan')):.2f} % vs fp32{tail}",
             auto_b,
             auto_p,

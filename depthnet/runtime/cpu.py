@@ -167,6 +167,12 @@ class CpuFeatures:
         return "avx2" if self.vector == "AVX2" else "other"
 
     @property
+    def float_precision(self) -> str:
+        """The fastest float precision this CPU runs natively: bf16 where it has AMX-BF16 or
+        AVX512-BF16 (or Armv8.6 BF16), else fp32 (the float half of what ``auto`` picks)."""
+        return "bf16" if self.native_bf16 else "fp32"
+
+    @property
     def class_label(self) -> str:
         return CPU_CLASSES[self.cpu_class]
 
@@ -399,7 +405,7 @@ def warn_emulated(features: CpuFeatures, precision: str, where: str = "") -> boo
     warnings.warn(
         f"precision {precision!r}{' on ' + where if where else ''}: this CPU ({features.name}) has no "
         f"{lacking}, so {precision} is emulated and slower than fp32; precision='auto' picks "
-        f"{'bf16' if features.native_bf16 else 'fp32'} here",
+        f"{features.float_precision} here",
         RuntimeWarning,
         stacklevel=3,
     )
