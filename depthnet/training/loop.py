@@ -384,6 +384,8 @@ def save_on_interruption(run: Run, state: TrainState, start_step: int) -> None:
     if state.step <= start_step:
         return
     if not run.consistent:
+        if not run.dist.is_main:  # rank 0 writes last.pt and says which step it holds
+            return
         last = run.ckpt_dir / "last.pt"
         kept = (
             f"{last} holds step {run.last_saved[0]}"
