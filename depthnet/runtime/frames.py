@@ -119,7 +119,7 @@ IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", "
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
 
 
-def is_media(path: Path) -> bool:
+def _is_media(path: Path) -> bool:
     """Whether ``path`` has an image or a video suffix (`IMAGE_EXTENSIONS`, `VIDEO_EXTENSIONS`)."""
     return path.suffix.lower() in IMAGE_EXTENSIONS + VIDEO_EXTENSIONS
 
@@ -132,7 +132,7 @@ def media_files(spec: str | Path) -> tuple[list[tuple[Path, Path]], str | None]:
     no file (``"<spec>: no such file or folder"``), else None."""
     path = Path(spec)
     if path.is_dir():
-        files = sorted(p for p in path.rglob("*") if p.is_file() and is_media(p))
+        files = sorted(p for p in path.rglob("*") if p.is_file() and _is_media(p))
         if not files:
             return [], f"{spec}: no image or video files ({', '.join(IMAGE_EXTENSIONS + VIDEO_EXTENSIONS)})"
         return [(p, p.relative_to(path)) for p in files], None
