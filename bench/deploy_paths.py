@@ -320,7 +320,7 @@ class ComboBuild:
         """Submit this combo's int8 quantisations (calibrated on the spec's train frames)."""
         jobs = self._background()
         if jobs:
-            inputs = [self.fp32.prepare(f)[0] for f in self.calib_frames]
+            inputs = [self.fp32.graph_input(f) for f in self.calib_frames]
             ops = list(self.spec.int8_ops) if self.spec.int8_ops else None
             for _, _, kind in jobs:
                 quantiser.submit(

@@ -154,6 +154,47 @@ def test_network_part_rewrites_the_frame_shape_and_refuses_other_graphs():
     assert network_part(_tiny_frame_graph(extra_op="Sub")) is None  # not the pre-processing's form
 
 
+def test_openvino_network_part_rewrites_the_frame_shape_and_refuses_other_graphs(tmp_path):
+    """OpenVINO's cut of the same graph (`depthnet.runtime.openvino_runtime.network_part`, which
+    also serves IRs): a float (1, 3, H, W) input, ShapeOf(frame) read off it, the whole graph's
+    output; a graph of another form is refused."""
+    pytest.importorskip("openvino")
+    from depthnet.runtime.openvino_runtime import network_part as ov_network_part
+    from depthnet.runtime.openvino_runtime import shared_core
+
+    core = shared_core()
+    onnx.save(_tiny_frame_graph(), str(tmp_path / "tiny.onnx"))
+    onnx.save(_tiny_frame_graph(extra_op="Sub"), str(tmp_path / "sub.onnx"))
+    model = core.read_model(str(tmp_path / "tiny.onnx"))
+    frame = np.random.default_rng(0).integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    whole = core.compile_model(model, "CPU")({0: frame})[0]
+    part = ov_network_part(model)
+    assert part is not None and part.inputs[0].get_element_type().get_type_name() == "f32"
+    assert part.inputs[0].get_partial_shape().rank.get_length() == 4
+    x = frame.transpose(2, 0, 1)[None].astype(np.float32) * np.float32([0.5, 0.25, 0.125]).reshape(
+        1, 3, 1, 1
+    ) + np.float32([-1.0, 0.0, 1.0]).reshape(1, 3, 1, 1)
+    cut = core.compile_model(part, "CPU")({0: x})[0]
+    np.testing.assert_allclose(cut, whole, atol=1e-6)  # H read off (1, 3, H, W)
+    assert core.compile_model(model, "CPU")({0: frame})[0].shape == whole.shape  # the model is left whole
+    assert ov_network_part(core.read_model(str(tmp_path / "sub.onnx"))) is None
+
+
+def test_network_part_agreement_is_float_exact_and_int8_tolerant():
+    """A float cut must match its whole graph to float rounding; an int8 one, whose roundings
+    flip under tiny input changes, within a mean 2 %; a wrong cut is refused either way."""
+    from depthnet.runtime.frames import network_part_agrees
+
+    whole = np.linspace(1.0, 5.0, 64, dtype=np.float32).reshape(1, 1, 8, 8)
+    assert network_part_agrees(whole, whole + 5e-5, "fp32")
+    assert not network_part_agrees(whole, whole + 1e-3, "fp32")
+    flips = whole.copy()
+    flips[0, 0, ::2] += 0.05  # half the pixels a rounding step off
+    assert network_part_agrees(whole, flips, "int8_nncf") and not network_part_agrees(whole, flips, "fp32")
+    assert not network_part_agrees(whole, whole * 1.2, "int8_static")  # e.g. channels swapped
+    assert not network_part_agrees(whole, whole[..., :4], "fp32")
+
+
 def test_images_of_every_kind_give_the_same_depth(models, tmp_path):
     _, ckpt, paths = models
     est = load(paths["image"], precision="fp32", backend=None)
@@ -330,10 +371,11 @@ def test_api_and_predict_on_an_onnx_model_never_import_torch(models, tmp_path):
     assert (tmp_path / "out" / "img.ply").is_file()
 
 
-@pytest.mark.parametrize("export", ["image", "frame_resize"])
+@pytest.mark.parametrize("export", list(EXPORTS))
 def test_openvino_backend_agrees_with_onnx_runtime_at_odd_sizes(models, export, tmp_path):
     """``load(..., backend="openvino")`` (and ``depthnet predict --backend openvino``): the same
-    depth as ONNX Runtime at sizes that are not multiples of 32, each image at its own size."""
+    depth as ONNX Runtime at sizes that are not multiples of 32, each image at its own size; a
+    uint8 frame model's frames too, resized after normalisation (its `network_part`)."""
     pytest.importorskip("openvino")
     from depthnet.predict.images import main as predict_main
     from depthnet.runtime.openvino_runtime import OpenVinoDepthModel

@@ -258,6 +258,28 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
         make_nncf_variants(src, ["int4"], calibration_frames=frames(1, "train"))
 
 
+def test_nncf_int8_of_a_frame_model_runs_odd_frames_past_its_preprocessing(onnx_models, tmp_path):
+    """A uint8 frame model's int8 IR: calibrated on frames of a size its graph does not take
+    (resized as uint8 to the graph's, `graph_input`), then fed odd frames normalised and resized
+    in float through its network part, as ONNX Runtime and PyTorch do."""
+    pytest.importorskip("nncf")
+    from depthnet.export.nncf_quant import quantize_nncf
+
+    _, frame_model = onnx_models
+    src = tmp_path / "frame.onnx"
+    src.write_bytes(frame_model.read_bytes())
+    info = quantize_nncf(src, tmp_path / "frame.int8_nncf.xml", frames(2, "train", 70, 100))
+    assert info["fake_quantize"] > 0
+    model = OpenVinoDepthModel(info["path"], "fp32", size=(70, 100), cache=False)
+    odd = frames(1, "test", 70, 100)[0]
+    x, size = model.prepare(odd)
+    assert x.dtype == np.float32 and x.shape == (1, 3, 64, 96) and size == (64, 96)
+    depth = model.predict(odd)
+    assert depth.shape == (70, 100) and np.isfinite(depth).all()
+    fp32 = OpenVinoDepthModel(src, "fp32", size=(70, 100), cache=False).predict(odd)
+    assert depth_error(fp32, depth)["abs_rel"] < 0.05
+
+
 def quantised_inputs(ir_path, names) -> dict[str, bool]:
     """For each named layer of an OpenVINO IR: whether its activation input comes from a FakeQuantize."""
     ops = {op.get_friendly_name(): op for op in shared_core().read_model(str(ir_path)).get_ordered_ops()}

@@ -144,7 +144,7 @@ def quantize_nncf(
     if not calibration_frames:
         raise ValueError("NNCF quantisation needs calibration frames")
     fp32 = OpenVinoDepthModel(src, "fp32", shape="dynamic", cache=False)  # prepares inputs, gives references
-    calib = nncf.Dataset([fp32.prepare(f)[0] for f in calibration_frames])
+    calib = nncf.Dataset([fp32.graph_input(f) for f in calibration_frames])
     model = shared_core().read_model(str(src))
     meta: DeployMetadata = read_ov_metadata(model, source=str(src))
     options = nncf_options(
@@ -157,7 +157,7 @@ def quantize_nncf(
     t0 = time.perf_counter()
     with signal_stack_kept():  # NNCF compiles each model it runs on a Core of its own
         if accuracy_frames:
-            items = [(x, fp32.run(x)) for x in (fp32.prepare(f)[0] for f in accuracy_frames)]
+            items = [(x, fp32.run(x)) for x in (fp32.graph_input(f) for f in accuracy_frames)]
             restorer = nncf.quantization.advanced_parameters.AdvancedAccuracyRestorerParameters()
             if max_iterations is not None:
                 restorer.max_num_iterations = int(max_iterations)

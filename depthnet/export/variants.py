@@ -425,7 +425,7 @@ def make_reduced_precision(
             convert_fp16(fp32_path, dst, keep_output_head_fp32=fp16_head_fp32)
         else:
             mode = precision.split("_")[1]
-            calib = [fp32.prepare(f)[0] for f in calibration_frames] if mode == "static" else None
+            calib = [fp32.graph_input(f) for f in calibration_frames] if mode == "static" else None
             quantize_int8(fp32_path, dst, mode=mode, calibration_inputs=calib, op_types=int8_ops)
         row: dict[str, Any] = {"path": str(dst), "convert_s": time.perf_counter() - t0}
         if eval_frames:

@@ -77,6 +77,15 @@ class ExportedModelSizing:
             static_size=self.static_size,
         )
 
+    def graph_input(self, frame_bgr: np.ndarray) -> np.ndarray:
+        """The input of the whole graph for one frame, what a quantiser calibrates on: `prepare`'s,
+        except that a frame-input model (embedded pre-processing) gets the uint8 frame resized to
+        the size it is fed at, where `prepare` would give its network part a float input."""
+        if not self.meta.embedded_preprocessing:
+            return self.prepare(frame_bgr)[0]
+        check_frame(frame_bgr)
+        return np.ascontiguousarray(resize_bilinear(frame_bgr, self.model_size(*frame_bgr.shape[:2])))
+
 
 def bgr_affine(mean: Sequence[float], std: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
     """Per-channel float32 scale 1 / (255 std) and offset -mean / std in BGR order, from RGB statistics."""
@@ -106,6 +115,42 @@ def normalized_nchw(
     x += offset
     x = resize_bilinear(x, size)
     return np.ascontiguousarray(x.transpose(2, 0, 1)[::-1][None])
+
+
+#: how close a network part's depth must be to its whole graph's on `ramp_frame`
+#: (`network_part_agrees`): float graphs to float rounding (metres); int8 graphs, whose
+#: roundings flip under input changes of 1e-6 (0.2-0.5 % abs rel between the two inputs), to a
+#: mean relative difference a wrong cut (e.g. the channels swapped: 18 %) is far above
+NETWORK_PART_ATOL = 1e-4
+NETWORK_PART_INT8_RTOL = 0.02
+
+
+def network_part_agrees(whole: np.ndarray, cut: np.ndarray, file_precision: str) -> bool:
+    """Whether a frame-input graph's network part computes what the whole graph computes, from
+    their depths on `ramp_frame` (see `NETWORK_PART_ATOL`); `file_precision` is the model
+    file's (fp32, or an int8 variant's ``int8_*``)."""
+    if whole.shape != cut.shape:
+        return False
+    diff = np.abs(whole.astype(np.float64) - cut)
+    if str(file_precision).startswith("int8"):
+        return bool(np.mean(diff) <= NETWORK_PART_INT8_RTOL * np.mean(np.abs(whole)))
+    return bool(np.max(diff) <= NETWORK_PART_ATOL)
+
+
+#: logged (path, reason) when a frame-input model's network part cannot be run alone
+UINT8_RESIZE_WARNING = (
+    "%s: %s; frames of sizes this frame-input graph cannot take are resized as uint8 on the host, which "
+    "re-quantises them (centimetres from the PyTorch path). Export with resize_to_multiple=true to resize "
+    "inside the graph."
+)
+
+
+def ramp_frame(size: tuple[int, int]) -> np.ndarray:
+    """A deterministic BGR uint8 frame of every level, which a runtime feeds a frame-input graph
+    and its network part (`depthnet.runtime.onnx_runtime.network_part`) to check that the cut
+    computes what the whole graph computes."""
+    ramp = np.add.outer(np.arange(size[0]), 3 * np.arange(size[1])) % 256
+    return np.ascontiguousarray(np.stack([ramp, ramp[::-1], 255 - ramp], -1).astype(np.uint8))
 
 
 def depth_at(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:

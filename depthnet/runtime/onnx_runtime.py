@@ -17,12 +17,15 @@ from depthnet.camera import NYU_HEIGHT, NYU_WIDTH, SIZE_MULTIPLE
 from depthnet.errors import ModelInputError, ProviderUnavailableError
 from depthnet.runtime.contract import DeployMetadata
 from depthnet.runtime.frames import (
+    UINT8_RESIZE_WARNING,
     ExportedModelSizing,
     bgr_affine,
     check_frame,
     depth_at,
+    network_part_agrees,
     network_size,
     normalized_nchw,
+    ramp_frame,
     resize_bilinear,
 )
 
@@ -385,18 +388,11 @@ class OnnxDepthModel(ExportedModelSizing):
                 name = session.get_inputs()[0].name
                 # the cut must compute what the whole graph computes, on a size the graph takes
                 size = self.model_size(64, 64)
-                ramp = np.add.outer(np.arange(size[0]), 3 * np.arange(size[1])) % 256
-                frame = np.ascontiguousarray(np.stack([ramp, ramp[::-1], 255 - ramp], -1).astype(np.uint8))
+                frame = ramp_frame(size)
                 whole = self.session.run(None, {self.input_name: frame})[0]
                 cut = session.run(None, {name: normalized_nchw(frame, self._affine, size)})[0]
-                if whole.shape == cut.shape and float(np.max(np.abs(whole - cut))) <= 1e-4:
+                if network_part_agrees(whole, cut, self.meta.precision):
                     return session, name
             reason = "its network part cannot be run alone"
-        log.warning(
-            "%s: %s; frames of sizes this frame-input graph cannot take are resized as uint8 on the "
-            "host, which re-quantises them (centimetres from the PyTorch path). Export with "
-            "resize_to_multiple=true to resize inside the graph.",
-            self.path,
-            reason,
-        )
+        log.warning(UINT8_RESIZE_WARNING, self.path, reason)
         return None

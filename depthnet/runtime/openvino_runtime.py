@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import logging
 import sys
 import threading
 import time
@@ -34,11 +35,14 @@ from depthnet.camera import NYU_HEIGHT, NYU_WIDTH
 from depthnet.errors import ModelInputError, ParityError, ProviderUnavailableError
 from depthnet.runtime.contract import DeployMetadata
 from depthnet.runtime.frames import (
+    UINT8_RESIZE_WARNING,
     ExportedModelSizing,
     bgr_affine,
     check_frame,
     depth_at,
+    network_part_agrees,
     normalized_nchw,
+    ramp_frame,
     resize_bilinear,
 )
 from depthnet.runtime.onnx_runtime import make_session
@@ -49,6 +53,20 @@ SHAPES = ("static", "dynamic")
 DEFAULT_STATIC_SIZE = (NYU_HEIGHT, NYU_WIDTH)  # the drone camera's 480x640
 _INSTALL_HINT = "install the [openvino] extra (pip install openvino nncf)"
 _FRAMEWORK = "framework"  # the rt_info section holding the ONNX metadata_props
+#: OpenVINO's ops for `depthnet.inference.FramePreprocess` (BHWC BGR uint8 -> BCHW RGB float)
+_PREPROCESS_OPS = {
+    "Unsqueeze",
+    "Transpose",
+    "Slice",
+    "StridedSlice",
+    "Gather",
+    "Convert",
+    "Multiply",
+    "Add",
+    "Reshape",
+}
+
+log = logging.getLogger(__name__)
 
 
 def openvino_available() -> bool:
@@ -157,6 +175,57 @@ def write_ov_metadata(model, meta: DeployMetadata) -> None:
         model.set_rt_info(value, [_FRAMEWORK, key])
 
 
+def network_part(model):
+    """A copy of a frame-input ``ov.Model`` past its embedded pre-processing, or None.
+
+    OpenVINO's counterpart of `depthnet.runtime.onnx_runtime.network_part`, on the model as
+    OpenVINO reads it (an ONNX file or an IR: the NNCF int8 variants too). The pre-processing is
+    the chain from the uint8 ``(H, W, 3)`` frame to its normalising ``Add``; the copy takes that
+    ``Add``'s tensor as a float32 ``(1, 3, H, W)`` RGB input (`normalized_nchw`), and a read of the
+    frame's shape reads the same numbers off the new input. None when the graph is not of that form.
+    """
+    ov = _openvino()
+    from openvino import opset13 as ops
+
+    model = model.clone()
+    source = model.get_parameters()[0]
+
+    def users(output):
+        return [i.get_node() for i in output.get_target_inputs()]
+
+    shapes = [n for n in users(source.output(0)) if n.get_type_name() == "ShapeOf"]
+    tensor, seen_mul, found = source.output(0), False, None
+    for step in range(len(_PREPROCESS_OPS) + 4):
+        nodes = [n for n in users(tensor) if step > 0 or n.get_type_name() != "ShapeOf"]
+        if len(nodes) != 1 or nodes[0].get_type_name() not in _PREPROCESS_OPS:
+            return None
+        node = nodes[0]
+        tensor = node.output(0)
+        seen_mul = seen_mul or node.get_type_name() == "Multiply"
+        if node.get_type_name() == "Add" and seen_mul:
+            found = node
+            break
+    if found is None:
+        return None
+    dims = (
+        [1, 3, -1, -1]
+        if source.get_partial_shape().is_dynamic
+        else [1, 3, *source.get_partial_shape().to_shape()[:2]]
+    )
+    new = ops.parameter(ov.PartialShape(dims), ov.Type.f32, name="network_input")
+    for target in list(found.output(0).get_target_inputs()):
+        target.replace_source_output(new.output(0))
+    for shape in shapes:  # ShapeOf(frame) of (H, W, 3) = ShapeOf(input)[[2, 3, 1]] of (1, 3, H, W)
+        nchw = ops.shape_of(new, shape.get_output_element_type(0))
+        hwc = ops.gather(nchw, ops.constant(np.array([2, 3, 1], np.int64)), ops.constant(np.int64(0)))
+        for target in list(shape.output(0).get_target_inputs()):
+            target.replace_source_output(hwc.output(0))
+    try:
+        return ov.Model(model.get_results(), [new], f"{model.get_friendly_name()}_network")
+    except Exception:  # the frame is read elsewhere too: no cut
+        return None
+
+
 def compile_config(precision: str = "fp32", threads: int | None = None, core=None) -> dict[str, Any]:
     """The CPU plugin's compile options for one-frame-at-a-time latency in `precision`.
 
@@ -234,6 +303,7 @@ class OpenVinoDepthModel(ExportedModelSizing):
         self._affine = bgr_affine(self.meta.input_mean, self.meta.input_std)
         self.static_size: tuple[int, int] | None = None
         self.compiled = self.request = None
+        self._network: tuple[Any, Any] | bool | None = None  # the network part's (compiled, request)
         self.compile_s, self.loaded_from_cache = 0.0, False
         if shape == "dynamic":
             self._compile()
@@ -294,21 +364,65 @@ class OpenVinoDepthModel(ExportedModelSizing):
         return [f"OpenVINO {self._version} {self.device} {what}, {where}"]
 
     def prepare(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
-        """The model input for one frame (and the size it was resized to)."""
+        """The model input for one frame (and the size it was resized to): the uint8 frame for a
+        frame-input graph that takes its size, else the float32 normalised NCHW input (of the
+        graph, or of its `network_part` for frame-input models: resized in float, like every
+        other backend)."""
         check_frame(frame_bgr)
         size = self.model_size(*frame_bgr.shape[:2])
-        if self.meta.embedded_preprocessing:
-            return np.ascontiguousarray(resize_bilinear(frame_bgr, size)), size
-        return normalized_nchw(frame_bgr, self._affine, size), size
+        if not self.meta.embedded_preprocessing:
+            return normalized_nchw(frame_bgr, self._affine, size), size
+        if size == tuple(frame_bgr.shape[:2]):
+            return np.ascontiguousarray(frame_bgr), size
+        if self._network_request(size) is not None:
+            return normalized_nchw(frame_bgr, self._affine, size), size
+        return np.ascontiguousarray(resize_bilinear(frame_bgr, size)), size
 
     def run(self, model_input: np.ndarray) -> np.ndarray:
         """The graph on a prepared input (a static model not yet compiled is compiled at its size);
         the output array is the caller's (copied from the request)."""
+        if self.meta.embedded_preprocessing and model_input.dtype == np.float32:
+            request = self._network_request(tuple(model_input.shape[2:4]))
+            if request is None:
+                raise ModelInputError(
+                    f"{self.path}: a float input, but the network part of this frame graph cannot run alone"
+                )
+            request.infer({0: model_input}, share_inputs=True)
+            return request.get_output_tensor(0).data.copy()
         if self.compiled is None:
             spatial = model_input.shape[:2] if self.meta.embedded_preprocessing else model_input.shape[2:4]
             self._compile(tuple(spatial))
         self.request.infer({0: model_input}, share_inputs=True)
         return self.request.get_output_tensor(0).data.copy()
+
+    def _network_request(self, size: tuple[int, int]):
+        """The infer request of this frame model's `network_part` (compiled at `size` for a static
+        model, dynamic otherwise), or None (warned once)."""
+        if self._network is None:
+            self._network = self._build_network_part(size) or False
+        return self._network[1] if self._network else None
+
+    def _build_network_part(self, size: tuple[int, int]):
+        part = network_part(self._model)
+        if part is not None:
+            static = self.shape == "static"
+            if static:
+                part.reshape([1, 3, *size])
+            config = dict(self._config, **({"CACHE_DIR": str(self.cache_dir)} if self.cache_dir else {}))
+            compiled = self._core.compile_model(part, self.device, config)
+            request = compiled.create_infer_request()
+            # the cut must compute what the whole graph computes, on a size the graph takes
+            frame = ramp_frame(size if static else self.model_size(64, 64))
+            whole = self.run(frame)
+            request.infer({0: normalized_nchw(frame, self._affine, frame.shape[:2])})
+            cut = request.get_output_tensor(0).data
+            if network_part_agrees(whole, cut, self.file_precision):
+                return compiled, request
+            reason = "its network part does not compute what the whole graph computes"
+        else:
+            reason = "its network part cannot be run alone"
+        log.warning(UINT8_RESIZE_WARNING, self.path, reason)
+        return None
 
     def predict(self, frame_bgr: np.ndarray) -> np.ndarray:
         """HxW float32 depth (metres) for one BGR uint8 frame."""
