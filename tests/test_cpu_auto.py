@@ -230,6 +230,44 @@ def test_a_variant_measured_no_faster_than_float_on_this_cpu_class_does_not_run(
     assert auto.resolve(onnx, features=zen2, installed={"onnxruntime"}).precision == "int8"
 
 
+def test_an_nncf_error_measured_with_int8_dot_products_counts_without_them_only_with_the_overflow_fix(
+    tmp_path,
+):
+    """On an x86 CPU without int8 dot products (16-bit sums that saturate) an NNCF variant's
+    error counts where it was measured there or quantised with the overflow fix on all layers;
+    measured with VNNI without that fix it does not (the reason says why), while the same record
+    counts on a VNNI CPU, on a record that does not say where it was measured, and for ONNX
+    Runtime's static variant (its kernels measured the same on both)."""
+    onnx = _fake_onnx(tmp_path)
+    zen2, zen5 = features(ZEN2), features(ZEN5)
+    plain, static = auto.variant_path(onnx, "openvino"), auto.variant_path(onnx, "onnxruntime")
+    for f in (plain, static):
+        f.write_text("x")
+    vnni, here = auto.measured_on(zen5), auto.measured_on(zen2)
+    assert vnni == {"cpu_class": "AVX-512 with BF16", "int8_dot": "AVX512-VNNI"} and here["int8_dot"] is None
+    record = {"abs_rel": 0.006, "precision": "int8_nncf", "overflow_fix": "first_layer_only"}
+    auto.write_error_record(plain, record, measured_on=vnni)
+    r = auto.resolve(onnx, features=zen2, installed=ALL)
+    assert r.precision == "fp32"
+    assert (
+        "m.int8_nncf.xml: its error was measured with AVX512-VNNI int8 dot products; this CPU has none"
+        in r.reason
+    )
+    assert "--overflow-fix enable" in r.reason
+    assert auto.resolve(onnx, features=zen5, installed=ALL).path == plain  # where it was measured: it counts
+    assert auto.resolve(onnx, features=features(GRAVITON3), installed=ALL).path == plain  # not x86
+    auto.write_error_record(plain, {**record, "overflow_fix": "enable"}, measured_on=vnni)
+    assert auto.resolve(onnx, features=zen2, installed=ALL).path == plain
+    auto.write_error_record(plain, record, measured_on=here)  # measured on a CPU like this one
+    assert auto.resolve(onnx, features=zen2, installed=ALL).path == plain
+    auto.write_error_record(plain, record)  # not said where: counts, as before records said it
+    assert auto.resolve(onnx, features=zen2, installed=ALL).path == plain
+    plain.unlink()
+    auto.write_error_record(static, {"abs_rel": 0.006, "precision": "int8_static"}, measured_on=vnni)
+    r = auto.resolve(onnx, features=zen2, installed={"onnxruntime"})
+    assert (r.precision, r.path) == ("int8", static)
+
+
 def test_resolve_with_one_of_the_two_named(tmp_path, monkeypatch):
     monkeypatch.setattr(cpu, "_WARNED", set())
     onnx = _fake_onnx(tmp_path)

@@ -2,7 +2,8 @@
 
     depthnet quantize model.onnx [--variants int8_nncf int8_nncf_acc] [--images DIR|GLOB|VIDEO ...]
         [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 16] [--size 480 640]
-        [--max-drop 0.005] [--runtime-precisions fp32 bf16] [--quantize-ends] [--json report.json]
+        [--max-drop 0.005] [--runtime-precisions fp32 bf16] [--overflow-fix enable] [--quantize-ends]
+        [--json report.json]
 
 Each variant is an OpenVINO IR next to the fp32 model (``model.int8_nncf.xml`` + ``.bin``) with
 the fp32 model's metadata and its own ``precision``; it runs on ``--backend openvino``:
@@ -13,7 +14,12 @@ the fp32 model's metadata and its own ``precision``; it runs on ``--backend open
   weighted layer (the patch embedding on the image) and its last (the convolution that gives
   the depth logits) stay floating point too, the common practice for post-training int8: both
   are small, and they are where an int8 rounding costs the most depth accuracy
-  (docs/runtime.md has the measured trade);
+  (docs/runtime.md has the measured trade). The weights take half the int8 range (NNCF's
+  ``OverflowFix.ENABLE``, ``--overflow-fix enable``): without int8 dot products (AVX2,
+  AVX-512 without VNNI) the CPU sums pairs of 8-bit products in 16 bits, which saturate on
+  full-range weights, so the same IR loses more accuracy there than where it was measured (the
+  trained quickstart depthnet_b0 at 240x320: 1.00 % abs rel with VNNI, 2.11 % on AVX2 kernels;
+  with the half range 0.95 % and 0.94 %): with it the error record holds on every x86 CPU;
 * ``int8_nncf_acc``: `nncf.quantize_with_accuracy_control`: the same quantisation, then the
   quantised layers that cost the most accuracy are reverted to floating point, one at a time,
   until the abs rel against the fp32 model on the accuracy frames is within ``max_drop``. The
@@ -63,6 +69,9 @@ RECOMMENDED_MAX_ABS_REL = 0.01  # abs rel vs the same model's fp32: above it a v
 DEFAULT_MAX_DROP = (
     0.005  # accuracy control target (abs rel vs fp32), half the limit: the margin for unseen frames
 )
+#: NNCF's overflow fix (weights in half the int8 range): all layers | the first only | none
+OVERFLOW_FIX = ("enable", "first_layer_only", "disable")
+DEFAULT_OVERFLOW_FIX = "enable"
 
 
 def nncf_variant_path(onnx_path: str | Path, precision: str) -> Path:
@@ -101,12 +110,22 @@ def nncf_options(
     model_type: str | None = "transformer",
     fast_bias_correction: bool = True,
     float_ends: bool = True,
+    overflow_fix: str = DEFAULT_OVERFLOW_FIX,
 ) -> dict[str, Any]:
-    """The keyword arguments of `nncf.quantize` / `nncf.quantize_with_accuracy_control` for
-    depthnet's int8 variants (the deploy bench quantises with the same ones)."""
+    """The keyword arguments of `nncf.quantize` for depthnet's int8 variants (the deploy bench
+    quantises with the same ones; `quantize_nncf` renames ``advanced_parameters`` for
+    `nncf.quantize_with_accuracy_control`). ``overflow_fix``: one of `OVERFLOW_FIX`."""
     import nncf
 
-    options: dict[str, Any] = {"subset_size": int(subset_size), "fast_bias_correction": fast_bias_correction}
+    if overflow_fix not in OVERFLOW_FIX:
+        raise ValueError(f"overflow_fix must be one of {OVERFLOW_FIX}, got {overflow_fix!r}")
+    options: dict[str, Any] = {
+        "subset_size": int(subset_size),
+        "fast_bias_correction": fast_bias_correction,
+        "advanced_parameters": nncf.AdvancedQuantizationParameters(
+            overflow_fix=nncf.OverflowFix(overflow_fix)
+        ),
+    }
     if model_type == "transformer":
         options["model_type"] = nncf.ModelType.TRANSFORMER
     elif model_type is not None:
@@ -126,6 +145,7 @@ def quantize_nncf(
     model_type: str | None = "transformer",
     fast_bias_correction: bool = True,
     float_ends: bool = True,
+    overflow_fix: str = DEFAULT_OVERFLOW_FIX,
     max_iterations: int | None = None,
 ) -> dict[str, Any]:
     """Quantise the fp32 model `src` (ONNX or IR) to an int8 OpenVINO IR at `dst`.
@@ -134,9 +154,10 @@ def quantize_nncf(
     With them: `nncf.quantize_with_accuracy_control`, reverting layers until the abs rel
     against fp32 on those frames is <= ``max_drop`` (``int8_nncf_acc``; ``max_iterations``
     caps the number of reverted layers). Frames are BGR uint8 at the size to calibrate at.
-    ``float_ends=False`` quantises the first and the last weighted layer too (`nncf_options`).
-    Returns ``{"path", "precision", "quantize_s", "fake_quantize"}`` (the number of
-    FakeQuantize nodes left: the accuracy control's reverted layers are missing from it).
+    ``float_ends=False`` quantises the first and the last weighted layer too, ``overflow_fix``
+    sets NNCF's (`nncf_options`). Returns ``{"path", "precision", "quantize_s",
+    "fake_quantize", "overflow_fix"}`` (the number of FakeQuantize nodes left: the accuracy
+    control's reverted layers are missing from it).
     """
     import nncf
     import openvino as ov
@@ -153,6 +174,7 @@ def quantize_nncf(
         model_type=model_type,
         fast_bias_correction=fast_bias_correction,
         float_ends=float_ends,
+        overflow_fix=overflow_fix,
     )
     t0 = time.perf_counter()
     with signal_stack_kept():  # NNCF compiles each model it runs on a Core of its own
@@ -169,6 +191,7 @@ def quantize_nncf(
                 max_drop=float(max_drop),
                 drop_type=nncf.DropType.ABSOLUTE,
                 advanced_accuracy_restorer_parameters=restorer,
+                advanced_quantization_parameters=options.pop("advanced_parameters"),
                 **options,
             )
             precision = "int8_nncf_acc"
@@ -181,7 +204,13 @@ def quantize_nncf(
     Path(dst).parent.mkdir(parents=True, exist_ok=True)
     ov.save_model(quantized, str(dst), compress_to_fp16=False)  # the float layers keep fp32 weights
     fake_quantize = sum(op.get_type_name() == "FakeQuantize" for op in quantized.get_ops())
-    return {"path": str(dst), "precision": precision, "quantize_s": seconds, "fake_quantize": fake_quantize}
+    return {
+        "path": str(dst),
+        "precision": precision,
+        "quantize_s": seconds,
+        "fake_quantize": fake_quantize,
+        "overflow_fix": overflow_fix,
+    }
 
 
 def measure_variant(
@@ -255,14 +284,19 @@ def make_nncf_variants(
             results[f"{variant}+{precision}"] = row
         measured = [r for k, r in results.items() if k.startswith(f"{variant}+") and "abs_rel" in r]
         if measured:  # the record `depthnet.runtime.auto` looks for: the worst hint's, and the speed
-            from depthnet.runtime.auto import write_error_record
+            from depthnet.runtime.auto import measured_on, write_error_record
 
             worst = max(measured, key=lambda r: r["abs_rel"])
             speed = reference.speed(info["path"], eval_frames[0])
             for r in measured:
                 r["speed"] = speed
             write_error_record(
-                info["path"], worst, frames=len(eval_frames), reference="fp32 ONNX Runtime", speed=speed
+                info["path"],
+                worst,
+                frames=len(eval_frames),
+                reference="fp32 ONNX Runtime",
+                speed=speed,
+                measured_on=measured_on(),
             )
     return results
 
@@ -326,6 +360,11 @@ def main(argv=None) -> int:
         help="OpenVINO precision hints the variants' float layers are measured in",
     )  # fmt: skip
     p.add_argument(
+        "--overflow-fix", choices=OVERFLOW_FIX, default=DEFAULT_OVERFLOW_FIX,
+        help="NNCF's overflow fix: weights in half the int8 range in every layer (enable: the error then holds on "
+        "CPUs without int8 dot products, AVX2 and AVX-512 without VNNI, whose 16-bit sums saturate), the first only, or none",
+    )  # fmt: skip
+    p.add_argument(
         "--quantize-ends",
         action="store_true",
         help="quantise the first and the last weighted layer too (default: they stay floating point)",
@@ -369,6 +408,7 @@ def main(argv=None) -> int:
         runtime_precisions=args.runtime_precisions,
         max_drop=args.max_drop,
         float_ends=not args.quantize_ends,
+        overflow_fix=args.overflow_fix,
     )
     print(
         f"NNCF int8 vs fp32 (ONNX Runtime) on {len(held_out)} held-out {source} at {h}x{w} "

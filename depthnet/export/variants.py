@@ -434,14 +434,16 @@ def make_reduced_precision(
             except Exception as e:  # e.g. an fp16 kernel missing from this ORT build: report, go on
                 row["error"] = f"{type(e).__name__}: {e}"
         if precision == "int8_static" and "abs_rel" in row:  # what `depthnet.runtime.auto` looks for
-            from depthnet.runtime.auto import speed_record, write_error_record
+            from depthnet.runtime.auto import measured_on, speed_record, write_error_record
             from depthnet.runtime.cpu import detect
 
             x, _ = fp32.prepare(eval_frames[0])
             int8 = OnnxDepthModel(dst, provider)
             ms = median_ms({"int8": lambda m=int8, x=x: m.run(x), "fp32": lambda m=fp32, x=x: m.run(x)})
             row["speed"] = speed_record(detect().class_label, ms["int8"], ms["fp32"], "onnxruntime fp32")
-            write_error_record(dst, row, frames=len(eval_frames), reference="fp32 ONNX Runtime")
+            write_error_record(
+                dst, row, frames=len(eval_frames), reference="fp32 ONNX Runtime", measured_on=measured_on()
+            )
         results[precision] = row
     return results
 

@@ -21,6 +21,15 @@ on a CPU of the same class as this one does not run, and the reason says so: int
 8-bit kernels (ONNX Runtime's QDQ convolutions on some CPUs, for one) can be slower than float,
 and an int8 variant that keeps its costly layers in float (the accuracy-aware one) can gain
 nothing; it gives up accuracy, so it has to gain more than one record's timing noise.
+
+A record also says where its error was measured (``"measured_on": {"cpu_class", "int8_dot"}``,
+`measured_on`) and, for an NNCF variant, its ``overflow_fix``. An x86 CPU without int8 dot
+products (AVX2, AVX-512 without VNNI) sums pairs of 8-bit products in 16 bits, which saturate
+on full-range weights: an NNCF variant quantised without NNCF's overflow fix on all layers and
+measured where int8 dot products sum exactly loses more there (docs/benchmarks.md: the trained
+quickstart depthnet_b0's accuracy-aware variant, 0.45 % abs rel with VNNI, 1.97 % on AVX2
+kernels), so its record does not count on such a CPU (`not_measured_here`). ONNX Runtime's
+static QDQ variant measured the same on both (1.42 % and 1.41 %): its record counts everywhere.
 """
 
 from __future__ import annotations
@@ -77,6 +86,31 @@ def write_error_record(variant: str | Path, errors: dict[str, Any], **extra: Any
     return path
 
 
+def measured_on(features: CpuFeatures | None = None) -> dict[str, Any]:
+    """The ``measured_on`` entry of an error record: this CPU's class and int8 dot-product
+    feature (None: none), which decide whether the error holds on another CPU (`not_measured_here`)."""
+    features = features or detect()
+    return {"cpu_class": features.class_label, "int8_dot": features.int8_dot}
+
+
+def not_measured_here(record: dict[str, Any], features: CpuFeatures | None) -> str | None:
+    """Why a variant's measured error does not hold on this CPU: an NNCF variant without the
+    overflow fix on all layers, measured on a CPU with int8 dot products, and this one an x86
+    CPU without them (its 16-bit sums saturate); else None (a record that does not say where it
+    was measured counts)."""
+    where = record.get("measured_on")
+    if features is None or features.int8_dot or features.is_arm or not isinstance(where, dict):
+        return None
+    if not where.get("int8_dot") or not str(record.get("precision", "")).startswith("int8_nncf"):
+        return None
+    if record.get("overflow_fix") == "enable":
+        return None
+    return (
+        f"its error was measured with {where['int8_dot']} int8 dot products; this CPU has none, and its "
+        "16-bit sums saturate on full-range weights (quantise with --overflow-fix enable, or on this CPU)"
+    )
+
+
 def speed_record(cpu_class: str, int8_ms: float, float_ms: float, float_path: str) -> dict[str, Any]:
     """The ``speed`` entry of an error record: the variant's and the float path's median ms on a
     CPU of class `cpu_class` (`CpuFeatures.class_label`); `float_path` names the float path."""
@@ -111,13 +145,14 @@ def not_fast_enough(record: dict[str, Any], cpu_class: str | None) -> str | None
 
 
 def measured_int8_files(
-    onnx_path: str | Path, cpu_class: str | None = None, notes: list[str] | None = None
+    onnx_path: str | Path, features: CpuFeatures | None = None, notes: list[str] | None = None
 ) -> dict[str, tuple[Path, float]]:
     """Backend -> (file, abs rel) of the first int8 variant beside `onnx_path` (in the order of
     `INT8_VARIANTS`) whose error was measured and is within `INT8_MAX_ABS_REL`; a variant
-    without a readable record is not counted, nor one over the bound, nor, given `cpu_class`, one
-    whose record says it was not fast enough on a CPU of that class (`not_fast_enough`); why a
-    measured variant does not run goes to `notes`."""
+    without a readable record is not counted, nor one over the bound, nor, given this CPU's
+    `features`, one whose error does not hold on it (`not_measured_here`) or whose record says it
+    was not fast enough on a CPU of its class (`not_fast_enough`); why a measured variant does
+    not run goes to `notes`."""
     out = {}
     for backend, variants in INT8_VARIANTS.items():
         for name, _ in variants:
@@ -136,10 +171,15 @@ def measured_int8_files(
                         f"{variant.name}: abs rel {100 * abs_rel:.2f} % vs fp32, over {100 * INT8_MAX_ABS_REL:g} %"
                     )
                 continue
-            slow = not_fast_enough(data, cpu_class) if isinstance(data, dict) else None
-            if slow is not None:
+            cpu_class = features.class_label if features is not None else None
+            why = (
+                (not_measured_here(data, features) or not_fast_enough(data, cpu_class))
+                if isinstance(data, dict)
+                else None
+            )
+            if why is not None:
                 if notes is not None:
-                    notes.append(f"{variant.name}: {slow}")
+                    notes.append(f"{variant.name}: {why}")
                 continue
             out[backend] = (variant, abs_rel)
             break
@@ -213,7 +253,7 @@ def resolve(
     features = features or detect()
     installed = installed_backends() if installed is None else set(installed)
     notes: list[str] = []
-    files = measured_int8_files(path, features.class_label, notes) if kind == "onnx" else {}
+    files = measured_int8_files(path, features, notes) if kind == "onnx" else {}
     int8 = {b: abs_rel for b, (_, abs_rel) in files.items()}
     if auto_b and auto_p:
         c = choose(features, installed, kind, set(int8))
