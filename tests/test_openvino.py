@@ -420,9 +420,14 @@ def test_frames_from_images_reads_the_frames_of_a_video(tmp_path):
     assert len(skipped) == 1 and "broken.mp4: cannot open as a video" in skipped[0]
 
 
-def test_depthnet_quantize_calibrates_on_the_users_images(onnx_models, tmp_path, capsys):
+def test_depthnet_quantize_calibrates_on_the_users_images(onnx_models, tmp_path, capsys, monkeypatch):
+    """`--images` frames, on a CPU whose OpenVINO runs no bf16 (faked): the default measures the
+    fp32 hint only, and an explicit bf16 is refused before the quantisation."""
     pytest.importorskip("nncf")
+    import depthnet.export.nncf_quant as nncf_quant
     from depthnet.cli import run
+
+    monkeypatch.setattr(nncf_quant, "bf16_supported", lambda: False)
 
     plain, _ = onnx_models
     model = tmp_path / "m.onnx"
@@ -441,8 +446,14 @@ def test_depthnet_quantize_calibrates_on_the_users_images(onnx_models, tmp_path,
         cv2.imwrite(str(frames_dir / f"frame_{i}.png"), f)
     argv = [str(model), "--images", str(frames_dir), "--variants", "int8_nncf", "--size", str(H), str(W)]
     argv += ["--calibration-frames", "2", "--accuracy-frames", "1", "--eval-frames", "1"]
-    assert run("quantize", argv + ["--runtime-precisions", "fp32", "--json", str(tmp_path / "r.json")]) == 0
+    with pytest.raises(SystemExit) as refused:
+        run("quantize", argv + ["--runtime-precisions", "fp32", "bf16"])
+    assert refused.value.code == 2
+    assert "--runtime-precisions bf16: OpenVINO runs no bf16 on this CPU" in capsys.readouterr().err
+    assert not list(tmp_path.glob("m.int8_nncf*")), "refused before the work"
+    assert run("quantize", argv + ["--json", str(tmp_path / "r.json")]) == 0
     out = capsys.readouterr().out
+    assert list(json.loads((tmp_path / "r.json").read_text())) == ["int8_nncf+fp32"]
     assert "held-out frames of --images (0 unreadable files or frames skipped)" in out, out
     assert "accuracy control on 0" in out  # 3 images suffice: the plain variant takes no accuracy frames
     (result,) = json.loads((tmp_path / "r.json").read_text()).values()

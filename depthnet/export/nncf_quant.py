@@ -2,7 +2,7 @@
 
     depthnet quantize model.onnx [--variants int8_nncf int8_nncf_acc] [--images DIR|GLOB|VIDEO ...]
         [--calibration-frames 8] [--accuracy-frames 4] [--eval-frames 16] [--size 480 640]
-        [--max-drop 0.005] [--runtime-precisions fp32 bf16] [--overflow-fix enable] [--quantize-ends]
+        [--max-drop 0.005] [--runtime-precisions fp32 [bf16]] [--overflow-fix enable] [--quantize-ends]
         [--json report.json]
 
 Each variant is an OpenVINO IR next to the fp32 model (``model.int8_nncf.xml`` + ``.bin``) with
@@ -55,6 +55,7 @@ from depthnet.runtime.contract import DeployMetadata
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.runtime.openvino_runtime import (
     OpenVinoDepthModel,
+    bf16_supported,
     read_ov_metadata,
     shared_core,
     signal_stack_kept,
@@ -356,8 +357,9 @@ def main(argv=None) -> int:
         "--max-drop", type=float, default=DEFAULT_MAX_DROP, help="accuracy control: abs rel vs fp32"
     )
     p.add_argument(
-        "--runtime-precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"],
-        help="OpenVINO precision hints the variants' float layers are measured in",
+        "--runtime-precisions", nargs="+", choices=["fp32", "bf16"],
+        help="OpenVINO precision hints the variants' float layers are measured in (default: fp32, and bf16 where "
+        "the CPU runs it: AMX or AVX512-BF16)",
     )  # fmt: skip
     p.add_argument(
         "--overflow-fix", choices=OVERFLOW_FIX, default=DEFAULT_OVERFLOW_FIX,
@@ -374,6 +376,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if min(args.calibration_frames, args.accuracy_frames, args.eval_frames) < 1 or not 0 < args.max_drop < 1:
         p.error("frame counts must be >= 1 and --max-drop in (0, 1)")
+    if args.runtime_precisions is None:
+        args.runtime_precisions = ["fp32"] + (["bf16"] if bf16_supported() else [])
+    elif "bf16" in args.runtime_precisions and not bf16_supported():  # before the minutes of quantising
+        p.error("--runtime-precisions bf16: OpenVINO runs no bf16 on this CPU (it needs AMX or AVX512-BF16)")
     model = Path(args.model)
     if not model.is_file() or model.suffix.lower() != ".onnx":
         raise ModelInputError(f"{model}: not an ONNX file (the fp32 model that `depthnet export` wrote)")

@@ -226,6 +226,11 @@ def network_part(model):
         return None
 
 
+def bf16_supported(core=None) -> bool:
+    """Whether OpenVINO's CPU plugin runs bf16 here (``BF16`` in its ``OPTIMIZATION_CAPABILITIES``)."""
+    return "BF16" in (core or shared_core()).get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+
+
 def compile_config(precision: str = "fp32", threads: int | None = None, core=None) -> dict[str, Any]:
     """The CPU plugin's compile options for one-frame-at-a-time latency in `precision`.
 
@@ -234,13 +239,11 @@ def compile_config(precision: str = "fp32", threads: int | None = None, core=Non
     """
     if precision not in OV_PRECISIONS:
         raise ValueError(f"OpenVINO precision must be one of {sorted(OV_PRECISIONS)}, got {precision!r}")
-    if precision == "bf16":
-        core = core or shared_core()
-        caps = core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
-        if "BF16" not in caps:
-            raise ProviderUnavailableError(
-                f"OpenVINO bf16 needs a CPU with AMX or AVX-512-BF16; this one offers {', '.join(caps)}"
-            )
+    if precision == "bf16" and not bf16_supported(core):
+        caps = (core or shared_core()).get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+        raise ProviderUnavailableError(
+            f"OpenVINO bf16 needs a CPU with AMX or AVX-512-BF16; this one offers {', '.join(caps)}"
+        )
     config: dict[str, Any] = {
         "INFERENCE_PRECISION_HINT": OV_PRECISIONS[precision],
         "PERFORMANCE_HINT": "LATENCY",
