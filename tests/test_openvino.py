@@ -240,8 +240,10 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
         # each variant's error record, which `auto` reads (int8_nncf first, then int8_nncf_acc)
         record = json.loads(Path(r["path"]).with_name(Path(r["path"]).stem + ".error.json").read_text())
         assert record["abs_rel"] == pytest.approx(r["abs_rel"])
-        # where it was measured, and the overflow fix it was quantised with (auto reads both)
+        # where it was measured, and the overflow fix it was quantised with (auto reads both): every
+        # int8 weight within +-64, so a CPU without int8 dot products cannot saturate its 16-bit sums
         assert record["measured_on"] == auto_measured_on() and record["overflow_fix"] == "enable"
+        assert int8_weight_peak(r["path"]) <= 64
         # and its speed against OpenVINO's float path on this CPU class (auto passes a slower one over)
         speed = record["speed"]
         assert speed == r["speed"] and speed["cpu_class"] == detect().class_label
@@ -301,26 +303,16 @@ def int8_weight_peak(ir_path) -> int:
     )
 
 
-def test_nncf_int8_weights_take_half_the_range_by_default(onnx_models, tmp_path):
-    """NNCF's overflow fix on all layers (the default, also for the accuracy-aware search): every
-    int8 weight within +-64, so a CPU without int8 dot products cannot saturate its 16-bit sums;
-    ``overflow_fix="disable"`` takes the full range; an unknown value is refused."""
+def test_nncf_int8_takes_full_range_weights_only_when_asked(onnx_models, tmp_path):
+    """``overflow_fix="disable"``: int8 weights over the whole range (the default keeps them within
+    +-64, checked on both variants in `test_nncf_int8_runs_and_reports_its_error`); an unknown
+    value is refused."""
     pytest.importorskip("nncf")
     from depthnet.export.nncf_quant import nncf_options, quantize_nncf
 
     plain, _ = onnx_models
-    half = quantize_nncf(plain, tmp_path / "half.xml", frames(2, "train"))
-    acc = quantize_nncf(
-        plain, tmp_path / "acc.xml", frames(2, "train"), accuracy_frames=frames(1, "val"), max_drop=0.5
-    )
     full = quantize_nncf(plain, tmp_path / "full.xml", frames(2, "train"), overflow_fix="disable")
-    assert (half["overflow_fix"], acc["overflow_fix"], full["overflow_fix"]) == (
-        "enable",
-        "enable",
-        "disable",
-    )
-    assert int8_weight_peak(half["path"]) <= 64 and int8_weight_peak(acc["path"]) <= 64
-    assert int8_weight_peak(full["path"]) > 100
+    assert full["overflow_fix"] == "disable" and int8_weight_peak(full["path"]) > 100
     with pytest.raises(ValueError, match="overflow_fix must be one of"):
         nncf_options(shared_core().read_model(str(plain)), 2, overflow_fix="half")
 
