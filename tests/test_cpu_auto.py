@@ -268,6 +268,25 @@ def test_an_nncf_error_measured_with_int8_dot_products_counts_without_them_only_
     assert (r.precision, r.path) == ("int8", static)
 
 
+def test_a_variant_of_an_earlier_export_does_not_count(tmp_path):
+    """A record names the fp32 file it was measured against: once the model is exported again (a
+    retrained checkpoint), the variant left beside it does not run, and the reason says so."""
+    from depthnet.runtime.contract import file_sha256
+
+    onnx = _fake_onnx(tmp_path)
+    zen2 = features(ZEN2)
+    plain = auto.variant_path(onnx, "openvino")
+    plain.write_text("x")
+    auto.write_error_record(plain, {"abs_rel": 0.006}, model_sha256=file_sha256(onnx))
+    assert auto.resolve(onnx, features=zen2, installed=ALL).path == plain
+    onnx.write_bytes(b"exported again from a retrained checkpoint")
+    r = auto.resolve(onnx, features=zen2, installed=ALL)
+    assert (
+        r.precision == "fp32"
+        and "m.int8_nncf.xml: made from another m.onnx (exported again since)" in r.reason
+    )
+
+
 def test_resolve_with_one_of_the_two_named(tmp_path, monkeypatch):
     monkeypatch.setattr(cpu, "_WARNED", set())
     onnx = _fake_onnx(tmp_path)

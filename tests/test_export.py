@@ -360,6 +360,9 @@ def test_reduced_precision_error_report(b0, tmp_path, monkeypatch):
     assert speed["cpu_class"] == detect().class_label and speed["float"] == "onnxruntime fp32"
     assert speed["int8_ms"] > 0 and speed["float_ms"] > 0
     assert record["measured_on"] == {"cpu_class": detect().class_label, "int8_dot": detect().int8_dot}
+    from depthnet.runtime.contract import file_sha256
+
+    assert record["model_sha256"] == file_sha256(out)  # the fp32 file it was measured against
 
 
 def test_unavailable_provider_is_a_clear_error(fp32_export):

@@ -218,6 +218,7 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
     pytest.importorskip("nncf")
     from depthnet.export.nncf_quant import format_nncf_table, make_nncf_variants, nncf_variant_path
     from depthnet.runtime.auto import measured_on as auto_measured_on
+    from depthnet.runtime.contract import file_sha256
     from depthnet.runtime.cpu import detect
 
     plain, _ = onnx_models
@@ -243,6 +244,7 @@ def test_nncf_int8_runs_and_reports_its_error(onnx_models, tmp_path):
         # where it was measured, and the overflow fix it was quantised with (auto reads both): every
         # int8 weight within +-64, so a CPU without int8 dot products cannot saturate its 16-bit sums
         assert record["measured_on"] == auto_measured_on() and record["overflow_fix"] == "enable"
+        assert record["model_sha256"] == file_sha256(src)  # the fp32 file it was measured against
         assert int8_weight_peak(r["path"]) <= 64
         # and its speed against OpenVINO's float path on this CPU class (auto passes a slower one over)
         speed = record["speed"]

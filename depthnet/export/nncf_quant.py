@@ -51,7 +51,7 @@ import numpy as np
 from depthnet.errors import InputError, ModelInputError
 from depthnet.export.variants import depth_error, frames_from_images, median_ms, merge_errors, sample_frames
 from depthnet.files import check_output_path
-from depthnet.runtime.contract import DeployMetadata
+from depthnet.runtime.contract import DeployMetadata, file_sha256
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.runtime.openvino_runtime import (
     OpenVinoDepthModel,
@@ -298,6 +298,7 @@ def make_nncf_variants(
                 reference="fp32 ONNX Runtime",
                 speed=speed,
                 measured_on=measured_on(),
+                model_sha256=file_sha256(fp32_path),
             )
     return results
 

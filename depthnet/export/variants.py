@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from depthnet.precision import get_precision, names
-from depthnet.runtime.contract import DeployMetadata, props_of, read_metadata, write_metadata
+from depthnet.runtime.contract import DeployMetadata, file_sha256, props_of, read_metadata, write_metadata
 from depthnet.runtime.onnx_runtime import OnnxDepthModel
 from depthnet.synthetic import frame_seed, render_scene
 
@@ -442,7 +442,12 @@ def make_reduced_precision(
             ms = median_ms({"int8": lambda m=int8, x=x: m.run(x), "fp32": lambda m=fp32, x=x: m.run(x)})
             row["speed"] = speed_record(detect().class_label, ms["int8"], ms["fp32"], "onnxruntime fp32")
             write_error_record(
-                dst, row, frames=len(eval_frames), reference="fp32 ONNX Runtime", measured_on=measured_on()
+                dst,
+                row,
+                frames=len(eval_frames),
+                reference="fp32 ONNX Runtime",
+                measured_on=measured_on(),
+                model_sha256=file_sha256(fp32_path),
             )
         results[precision] = row
     return results

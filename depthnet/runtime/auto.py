@@ -22,6 +22,10 @@ on a CPU of the same class as this one does not run, and the reason says so: int
 and an int8 variant that keeps its costly layers in float (the accuracy-aware one) can gain
 nothing; it gives up accuracy, so it has to gain more than one record's timing noise.
 
+A record names the fp32 model it was measured against (``"model_sha256"``, the file's SHA-256):
+a variant left beside a model exported again (a retrained checkpoint) does not count, and the
+start-up line says so; a record without it counts.
+
 A record also says where its error was measured (``"measured_on": {"cpu_class", "int8_dot"}``,
 `measured_on`) and, for an NNCF variant, its ``overflow_fix``. An x86 CPU without int8 dot
 products (AVX2, AVX-512 without VNNI) sums pairs of 8-bit products in 16 bits, which saturate
@@ -40,6 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from depthnet.runtime.contract import file_sha256
 from depthnet.runtime.cpu import AUTO, CpuFeatures, choose, detect, warn_emulated
 
 INT8_MAX_ABS_REL = 0.01  # 1 % abs rel against fp32
@@ -84,6 +89,15 @@ def write_error_record(variant: str | Path, errors: dict[str, Any], **extra: Any
     path = error_record_path(variant)
     path.write_text(json.dumps({**{k: v for k, v in errors.items()}, **extra}, indent=2, default=str))
     return path
+
+
+def other_model(record: dict[str, Any], onnx_path: str | Path) -> str | None:
+    """Why a variant's record is not about the model at `onnx_path`: it names another fp32 file
+    (``model_sha256``), e.g. the model was exported again since; else None."""
+    recorded = record.get("model_sha256")
+    if not isinstance(recorded, str) or recorded == file_sha256(onnx_path):
+        return None
+    return f"made from another {Path(onnx_path).name} (exported again since): quantise it again"
 
 
 def measured_on(features: CpuFeatures | None = None) -> dict[str, Any]:
@@ -173,7 +187,11 @@ def measured_int8_files(
                 continue
             cpu_class = features.class_label if features is not None else None
             why = (
-                (not_measured_here(data, features) or not_fast_enough(data, cpu_class))
+                (
+                    other_model(data, onnx_path)
+                    or not_measured_here(data, features)
+                    or not_fast_enough(data, cpu_class)
+                )
                 if isinstance(data, dict)
                 else None
             )
