@@ -38,8 +38,10 @@ static QDQ variant measured the same on both (1.42 % and 1.41 %): its record cou
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -91,11 +93,12 @@ def write_error_record(variant: str | Path, errors: dict[str, Any], **extra: Any
     return path
 
 
-def other_model(record: dict[str, Any], onnx_path: str | Path) -> str | None:
+def other_model(record: dict[str, Any], onnx_path: str | Path, sha256: Callable[[], str]) -> str | None:
     """Why a variant's record is not about the model at `onnx_path`: it names another fp32 file
-    (``model_sha256``), e.g. the model was exported again since; else None."""
+    (``model_sha256``; `sha256` gives that file's, hashed once per lookup), e.g. the model was
+    exported again since; else None."""
     recorded = record.get("model_sha256")
-    if not isinstance(recorded, str) or recorded == file_sha256(onnx_path):
+    if not isinstance(recorded, str) or recorded == sha256():
         return None
     return f"made from another {Path(onnx_path).name} (exported again since): quantise it again"
 
@@ -168,6 +171,7 @@ def measured_int8_files(
     was not fast enough on a CPU of its class (`not_fast_enough`); why a measured variant does
     not run goes to `notes`."""
     out = {}
+    sha256 = functools.cache(lambda: file_sha256(onnx_path))  # one hash of the fp32 file however many records
     for backend, variants in INT8_VARIANTS.items():
         for name, _ in variants:
             variant = variant_path(onnx_path, backend, name)
@@ -188,7 +192,7 @@ def measured_int8_files(
             cpu_class = features.class_label if features is not None else None
             why = (
                 (
-                    other_model(data, onnx_path)
+                    other_model(data, onnx_path, sha256)
                     or not_measured_here(data, features)
                     or not_fast_enough(data, cpu_class)
                 )

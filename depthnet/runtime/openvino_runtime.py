@@ -226,9 +226,13 @@ def network_part(model):
         return None
 
 
+def _cpu_caps(core=None) -> list[str]:
+    return list((core or shared_core()).get_property("CPU", "OPTIMIZATION_CAPABILITIES"))
+
+
 def bf16_supported(core=None) -> bool:
     """Whether OpenVINO's CPU plugin runs bf16 here (``BF16`` in its ``OPTIMIZATION_CAPABILITIES``)."""
-    return "BF16" in (core or shared_core()).get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+    return "BF16" in _cpu_caps(core)
 
 
 def compile_config(precision: str = "fp32", threads: int | None = None, core=None) -> dict[str, Any]:
@@ -240,7 +244,7 @@ def compile_config(precision: str = "fp32", threads: int | None = None, core=Non
     if precision not in OV_PRECISIONS:
         raise ValueError(f"OpenVINO precision must be one of {sorted(OV_PRECISIONS)}, got {precision!r}")
     if precision == "bf16" and not bf16_supported(core):
-        caps = (core or shared_core()).get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+        caps = _cpu_caps(core)
         raise ProviderUnavailableError(
             f"OpenVINO bf16 needs a CPU with AMX or AVX-512-BF16; this one offers {', '.join(caps)}"
         )
@@ -338,6 +342,10 @@ class OpenVinoDepthModel(ExportedModelSizing):
             return None
         return sub  # given to each compile: the Core is shared by every model of the process
 
+    def _compile_options(self) -> dict[str, Any]:
+        """`compile_config`'s options with this model's cache folder (the part shares it: its own graph, its own key)."""
+        return dict(self._config, **({"CACHE_DIR": str(self.cache_dir)} if self.cache_dir else {}))
+
     def _compile(self, size: tuple[int, int] | None = None) -> None:
         """Compile for a static (H, W) network size, or for the dynamic graph (None)."""
         if size is not None:
@@ -345,8 +353,7 @@ class OpenVinoDepthModel(ExportedModelSizing):
             self._model.reshape([h, w, 3] if self.meta.embedded_preprocessing else [1, 3, h, w])
             self.static_size = (int(h), int(w))
         t0 = time.perf_counter()
-        config = dict(self._config, **({"CACHE_DIR": str(self.cache_dir)} if self.cache_dir else {}))
-        self.compiled = self._core.compile_model(self._model, self.device, config)
+        self.compiled = self._core.compile_model(self._model, self.device, self._compile_options())
         self.compile_s = time.perf_counter() - t0
         self.request = self.compiled.create_infer_request()
         self.loaded_from_cache = bool(self.compiled.get_property("LOADED_FROM_CACHE"))
@@ -411,8 +418,7 @@ class OpenVinoDepthModel(ExportedModelSizing):
             static = self.shape == "static"
             if static:
                 part.reshape([1, 3, *size])
-            config = dict(self._config, **({"CACHE_DIR": str(self.cache_dir)} if self.cache_dir else {}))
-            compiled = self._core.compile_model(part, self.device, config)
+            compiled = self._core.compile_model(part, self.device, self._compile_options())
             request = compiled.create_infer_request()
             # the cut must compute what the whole graph computes, on a size the graph takes
             frame = ramp_frame(size if static else self.model_size(64, 64))
