@@ -16,7 +16,7 @@ import pytest
 from depthnet.follow.config import ControlConfigError, control_configs
 from depthnet.follow.controller import SEARCH, TRACK, Command, ControllerConfig
 from depthnet.follow.obstacles import half_fov, obstacle_points, to_map
-from depthnet.follow.safety import FLY, HOLD_ACTION, LAND, REASONS, SafetyConfig, Supervisor
+from depthnet.follow.safety import FLY, HOLD_ACTION, LAND, REASONS, SafetyConfig, Supervisor, closest_velocity
 
 ROOT = Path(__file__).resolve().parents[1]
 BOX = (10.0, 10.0, 20.0, 40.0)
@@ -198,6 +198,108 @@ def test_obstacle_stops_the_motion_towards_it():
     s.config.tau_s = 0.1
     tick = s.velocity(0.3, (0.35, 0.0, 0.0))
     assert tick.command.vx == pytest.approx((0.85 - 0.8) / 0.2) and "obstacle" in tick.reasons
+
+
+def _barrier_excess(tick, p, obstacles, target=None, cfg=SafetyConfig()):
+    """How far the tick's velocity exceeds the approach speed each obstacle (and the person)
+    allows at position ``p`` (<= 0: every barrier holds)."""
+    v = np.array([tick.command.vx, tick.command.vy])
+    r = np.asarray(obstacles, dtype=float) - np.asarray(p)
+    d = np.hypot(r[:, 0], r[:, 1])
+    excess = list((r / d[:, None]) @ v - np.maximum(0.0, (d - cfg.obstacle_distance) / cfg.guard_tau_s))
+    if target is not None:
+        r = np.asarray(target, dtype=float) - np.asarray(p)
+        d = float(np.hypot(*r))
+        excess.append(float(r @ v / d) - (d - cfg.min_distance) / cfg.guard_tau_s)
+    return max(excess)
+
+
+def test_every_obstacle_barrier_holds_at_once_in_a_corner():
+    """Five points of a corner within reach: the velocity keeps every barrier, not only the last
+    one projected on (projecting one after another let this one through at 0.23 m/s too fast)."""
+    corner = np.array([[0.396, -1.009], [0.63, 0.978], [0.721, -0.38], [0.861, 0.592], [0.031, 0.847]])
+    s = sup()
+    s.supervise(0.0, search(0.0, (0.373, 0.46)), (0.0, 0.0, 0.0), obstacles=corner, half_fov=WIDE)
+    tick = s.velocity(0.0, (0.0, 0.0, 0.0))
+    assert _barrier_excess(tick, (0.0, 0.0), corner) <= 1e-9 and "obstacle" in tick.reasons
+    assert tick.command.speed > 0.05  # it still slides along where the corner leaves room
+    rng = np.random.default_rng(0)
+    for k in range(300):  # random corners and goals, a person among them half the time
+        n = int(rng.integers(2, 7))
+        ang, dist = rng.uniform(-math.pi / 2, math.pi / 2, n), rng.uniform(0.81, 1.2, n)
+        pts = np.stack([dist * np.cos(ang), dist * np.sin(ang)], axis=1)
+        goal = tuple(rng.uniform(-0.5, 0.5, 2))
+        person = (float(rng.uniform(1.0, 2.0)), float(rng.uniform(-0.3, 0.3))) if k % 2 else None
+        cmd = track(0.0, goal, d=float(np.hypot(*person)), p_t=person) if person else search(0.0, goal)
+        s = sup()
+        s.supervise(0.0, cmd, (0.0, 0.0, 0.0), obstacles=pts, half_fov=WIDE)
+        tick = s.velocity(0.0, (0.0, 0.0, 0.0))
+        assert _barrier_excess(tick, (0.0, 0.0), pts, person) <= 1e-9, (k, pts, goal, person)
+        assert tick.command.speed <= 0.5 + 1e-9
+
+
+def test_closest_velocity_is_the_nearest_one_that_keeps_every_barrier():
+    from scipy.optimize import minimize
+
+    # two walls of a corner 0.85 m ahead and to the left: (1, 1) m/s is cut to (0.25, 0.25)
+    n = np.array([[1.0, 0.0], [0.0, 1.0]])
+    assert closest_velocity(np.array([1.0, 1.0]), n, np.array([0.25, 0.25])) == pytest.approx([0.25, 0.25])
+    assert closest_velocity(np.array([0.1, 0.2]), n, np.array([0.25, 0.25])) == pytest.approx([0.1, 0.2])
+    # one line's projection: sliding along a single wall
+    assert closest_velocity(np.array([1.0, 0.3]), n[:1], np.array([0.0])) == pytest.approx([0.0, 0.3])
+    # nothing keeps both: move forward at least 0.1 m/s, and not forward at all
+    assert (
+        closest_velocity(np.array([0.0, 0.0]), np.array([[-1.0, 0.0], [1.0, 0.0]]), np.array([-0.1, 0.0]))
+        is None
+    )
+    rng = np.random.default_rng(1)
+    for _ in range(60):  # against a general solver
+        k = int(rng.integers(1, 6))
+        ang = rng.uniform(-math.pi, math.pi, k)
+        normals = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        allowed = rng.uniform(0.0, 0.6, k)
+        v = rng.uniform(-1.0, 1.0, 2)
+        got = closest_velocity(v, normals, allowed)
+        ref = minimize(
+            lambda x, v=v: float(np.sum((x - v) ** 2)),
+            np.zeros(2),
+            constraints=[{"type": "ineq", "fun": lambda x, a=allowed, n=normals: a - n @ x}],
+            method="SLSQP",
+            options={"ftol": 1e-12},
+        ).x
+        assert np.all(normals @ got <= allowed + 1e-7)
+        assert np.sum((got - v) ** 2) <= np.sum((ref - v) ** 2) + 1e-6
+
+
+def test_a_person_pressing_the_drone_against_a_wall_backs_it_off_only_as_far_as_the_wall_allows():
+    s = sup()
+    wall_behind = np.array([[-0.85, y] for y in np.linspace(-0.4, 0.4, 9)])  # back-off room: 0.25 m/s
+    # the person 0.9 m ahead: the person's barrier alone wants at least 0.5 m/s backwards
+    s.supervise(
+        0.0,
+        track(0.0, (0.0, 0.0), d=0.9, p_t=(0.9, 0.0)),
+        (0.0, 0.0, 0.0),
+        obstacles=wall_behind,
+        half_fov=WIDE,
+    )
+    tick = s.velocity(0.0, (0.0, 0.0, 0.0))
+    assert tick.command.vx == pytest.approx(-0.25) and abs(tick.command.vy) < 1e-9
+    assert {"obstacle", "min_distance"} <= set(tick.reasons)
+    # no wall: it backs off as fast as max_speed, beyond the blind-speed cap
+    s = sup()
+    s.supervise(0.0, track(0.0, (0.0, 0.0), d=0.9, p_t=(0.9, 0.0)), (0.0, 0.0, 0.0), half_fov=WIDE)
+    assert s.velocity(0.0, (0.0, 0.0, 0.0)).command.vx == pytest.approx(-0.5)
+
+
+def test_a_barrier_that_turns_the_motion_out_of_view_is_held_to_the_blind_speed():
+    narrow = math.radians(20.0)
+    wall = np.array([[0.8, 0.0]])  # right ahead, at obstacle_distance: no motion forward
+    s = sup(max_speed=1.0)
+    # the goal is ahead and a little to the left, in view; the wall leaves only the left, out of view
+    s.supervise(0.0, search(0.0, (0.5, 0.15)), (0.0, 0.0, 0.0), obstacles=wall, half_fov=narrow)
+    tick = s.velocity(0.0, (0.0, 0.0, 0.0))
+    assert abs(tick.command.vx) <= 1e-9 and tick.command.vy == pytest.approx(0.25)
+    assert {"obstacle", "blind_speed"} <= set(tick.reasons)
 
 
 def test_obstacle_points_from_a_depth_map_mask_the_target_and_the_floor():

@@ -28,7 +28,7 @@ Limits (`SafetyConfig`, defaults in brackets) and the intervention each one coun
   the target at most (d - min_distance) / ``guard_tau_s``, which backs the drone off when the
   measured distance falls below min_distance. Backing off from a person beats the blind-speed
   cap below: the back-off may reach ``max_speed`` even backwards (a person walking at the drone
-  faster than ``blind_speed`` would otherwise close in);
+  faster than ``blind_speed`` would otherwise close in), but not an obstacle's barrier;
 - ``geofence``: with odometry, no position setpoint farther than ``geofence`` (5 m) from the start;
 - ``distance_jump``: a read-out that jumps more than ``distance_jump`` (1.5 m) between two frames
   of the same target (overlapping boxes, no mode switch) moves the yaw only;
@@ -46,8 +46,13 @@ Limits (`SafetyConfig`, defaults in brackets) and the intervention each one coun
 - ``frame_timeout_hold`` / ``link_lost_land``: no fresh frame for ``frame_timeout_s`` (1 s): hold;
   for ``link_land_s`` (5 s): land.
 
-The position clamps run in the order min_distance, geofence, speed_limit; the velocity caps in
-the order blind_speed, obstacle, speed_limit, min_distance (then max_speed again). Counts: the
+The position clamps run in the order min_distance, geofence, speed_limit. The velocity caps:
+blind_speed, then speed_limit, then the barriers (obstacle, min_distance) all at once: the
+velocity nearest the capped one that keeps every barrier (`closest_velocity`; one barrier after
+another is not enough, the second can undo the first in a corner). Where nothing keeps both the
+person's barrier and the obstacles' (a person pressing the drone against a wall), the obstacles
+hold and the back-off goes as far as they allow. A barrier's velocity that points out of view is
+held to blind_speed again, unless it backs off from the person; max_speed comes last. Counts: the
 position clamps per frame where they acted, the velocity caps per setpoint where they acted, the
 hold and the landings once per episode. Each reason is logged (``on_event``) when it starts
 acting, not at every setpoint. A landing is final: the supervisor answers ``land`` from then on.
@@ -148,6 +153,48 @@ def _toward(origin: Sequence[float], point: Sequence[float], radius: float, away
         dx, dy = away_from[0] - origin[0], away_from[1] - origin[1]
         n = max(math.hypot(dx, dy), 1e-9)
     return (origin[0] + radius * dx / n, origin[1] + radius * dy / n)
+
+
+def _speed(v: np.ndarray) -> float:
+    return float(np.hypot(v[0], v[1]))
+
+
+def _outside(v: np.ndarray, psi: float, half_fov: float | None) -> bool:
+    """Whether the motion ``v`` points outside the camera's view (no view known: it does)."""
+    return half_fov is None or abs(wrap_angle(math.atan2(v[1], v[0]) - psi)) > half_fov
+
+
+def closest_velocity(v: np.ndarray, normals: np.ndarray, allowed: np.ndarray) -> np.ndarray | None:
+    """The velocity nearest ``v`` whose component along each unit normal ``normals[i]`` is at most
+    ``allowed[i]`` (the barriers), or None when no velocity keeps them all.
+
+    A quadratic programme in two unknowns, solved exactly: its answer keeps at most two barriers
+    tight, so it is ``v`` itself, ``v`` projected onto one barrier's line, or the crossing of two
+    lines, whichever is nearest ``v`` among the candidates that keep every barrier. Projecting
+    onto the barriers one after another instead is not enough: the second projection can undo the
+    first (two walls of a corner)."""
+    v = np.asarray(v, dtype=np.float64)
+    n, a = np.asarray(normals, dtype=np.float64).reshape(-1, 2), np.asarray(allowed, dtype=np.float64)
+    tol = 1e-9
+    if not len(a) or np.all(n @ v <= a + tol):
+        return v
+    over = n @ v - a
+    candidates = [v - np.maximum(over, 0.0)[:, None] * n]
+    i, j = np.triu_indices(len(a), 1)
+    det = n[i, 0] * n[j, 1] - n[i, 1] * n[j, 0]
+    crossing = np.abs(det) > 1e-12
+    i, j, det = i[crossing], j[crossing], det[crossing]
+    candidates.append(
+        np.stack([(a[i] * n[j, 1] - a[j] * n[i, 1]) / det, (n[i, 0] * a[j] - n[j, 0] * a[i]) / det], axis=1)
+    )
+    c = np.concatenate(candidates)
+    order = np.argsort(np.hypot(c[:, 0] - v[0], c[:, 1] - v[1]), kind="stable")
+    for start in range(0, len(order), 64):  # nearest first: the answer is usually among the first
+        batch = c[order[start : start + 64]]
+        ok = np.all(batch @ n.T <= a + 1e-7, axis=1)
+        if ok.any():
+            return batch[int(np.argmax(ok))].copy()
+    return None
 
 
 @dataclass
@@ -310,6 +357,30 @@ class Supervisor:
         self.last_tick = (t, HOLD)
         return Tick(action, HOLD, (reason,) if reason else ())
 
+    def _barriers(self, p: np.ndarray, sp: Setpoint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The velocity barriers at position ``p``: unit normals towards each obstacle point within
+        reach and towards the person, the approach speed each allows (module docstring), and their
+        kind (0 obstacle, 1 the person). An obstacle farther than max_speed allows for cannot
+        bind and is left out."""
+        cfg = self.config
+        normals, allowed, kinds = [np.zeros((0, 2))], [np.zeros(0)], [np.zeros(0, dtype=int)]
+        if sp.obstacles is not None and len(sp.obstacles):
+            r = np.asarray(sp.obstacles, dtype=np.float64).reshape(-1, 2) - p
+            dist = np.hypot(r[:, 0], r[:, 1])
+            a = np.maximum(0.0, (dist - cfg.obstacle_distance) / cfg.guard_tau_s)
+            near = (dist > 1e-6) & (a < cfg.max_speed + 1e-9)
+            normals.append(r[near] / dist[near, None])
+            allowed.append(a[near])
+            kinds.append(np.zeros(int(near.sum()), dtype=int))
+        if sp.target is not None:
+            r = np.asarray(sp.target, dtype=np.float64) - p
+            d = float(np.hypot(*r))
+            if d > 1e-6:
+                normals.append((r / d)[None])
+                allowed.append(np.array([(d - cfg.min_distance) / cfg.guard_tau_s]))
+                kinds.append(np.ones(1, dtype=int))
+        return np.concatenate(normals), np.concatenate(allowed), np.concatenate(kinds)
+
     def velocity(self, t: float, pose: Sequence[float] | None = None) -> Tick:
         """The velocity setpoint at time ``t`` from the pose now (map frame: (x, y, yaw), from
         odometry; ignored in the body frame): module docstring."""
@@ -338,42 +409,41 @@ class Supervisor:
         v = np.array([(sp.p[0] - x) / cfg.tau_s, (sp.p[1] - y) / cfg.tau_s])
         p = np.array([x, y])
 
-        speed = float(np.hypot(*v))
-        if speed > cfg.blind_speed:
-            rel = wrap_angle(math.atan2(v[1], v[0]) - psi)
-            if sp.half_fov is None or abs(rel) > sp.half_fov:
-                v *= cfg.blind_speed / speed
-                reasons.append("blind_speed")
-        if sp.obstacles is not None and len(sp.obstacles):
-            r = np.asarray(sp.obstacles, dtype=np.float64) - p
-            dist = np.hypot(r[:, 0], r[:, 1])
-            for i in np.argsort(dist):
-                if dist[i] > cfg.obstacle_distance + cfg.max_speed * cfg.guard_tau_s * 4 or dist[i] < 1e-6:
-                    break
-                u = r[i] / dist[i]
-                allowed = max(0.0, (dist[i] - cfg.obstacle_distance) / cfg.guard_tau_s)
-                approach = float(v @ u)
-                if approach > allowed + 1e-9:
-                    v -= (approach - allowed) * u
-                    if "obstacle" not in reasons:
-                        reasons.append("obstacle")
-        speed = float(np.hypot(*v))
-        if speed > cfg.max_speed:
-            v *= cfg.max_speed / speed
+        blind = sp.half_fov
+        if _speed(v) > cfg.blind_speed and _outside(v, psi, blind):
+            v *= cfg.blind_speed / _speed(v)
+            reasons.append("blind_speed")
+        if _speed(v) > cfg.max_speed:
+            v *= cfg.max_speed / _speed(v)
             reasons.append("speed_limit")
-        if sp.target is not None:
-            r = np.asarray(sp.target) - p
-            d = float(np.hypot(*r))
-            if d > 1e-6:
-                u = r / d
-                allowed = (d - cfg.min_distance) / cfg.guard_tau_s
-                approach = float(v @ u)
-                if approach > allowed + 1e-9:
-                    v -= (approach - allowed) * u
-                    reasons.append("min_distance")
-                    speed = float(np.hypot(*v))
-                    if speed > cfg.max_speed:
-                        v *= cfg.max_speed / speed
+        normals, allowed, kinds = self._barriers(p, sp)
+        if len(kinds):
+            free = v
+            v = closest_velocity(free, normals, allowed)
+            backing_off = bool(np.any((kinds == 1) & (allowed < 0.0)))
+            acted = np.abs(normals @ v - allowed) <= 1e-6 if v is not None else None
+            if v is None:  # nothing keeps both the person and the obstacles: the obstacles first
+                person = kinds == 1
+                v = closest_velocity(
+                    closest_velocity(free, normals[person], allowed[person]),
+                    normals[~person],
+                    allowed[~person],
+                )
+                acted = person | (np.abs(normals @ v - allowed) <= 1e-6)
+            if not np.allclose(v, free, rtol=0.0, atol=1e-9):
+                for kind, reason in ((0, "obstacle"), (1, "min_distance")):
+                    if np.any(acted & (kinds == kind)):
+                        reasons.append(reason)
+                # the barrier's velocity may point where the camera cannot see: the blind-speed
+                # cap again (scaling towards 0 keeps every obstacle barrier), unless it backs off
+                if not backing_off and _speed(v) > cfg.blind_speed and _outside(v, psi, blind):
+                    v *= cfg.blind_speed / _speed(v)
+                    if "blind_speed" not in reasons:
+                        reasons.append("blind_speed")
+            if _speed(v) > cfg.max_speed:  # a back-off faster than max_speed
+                v *= cfg.max_speed / _speed(v)
+                if "speed_limit" not in reasons:
+                    reasons.append("speed_limit")
         max_rate = math.radians(cfg.max_yaw_rate)
         rate = wrap_angle(sp.psi - psi) / cfg.tau_yaw_s
         if abs(rate) > max_rate:
