@@ -30,6 +30,9 @@ def fake(request):
 
 
 def adapter(fake, **kw):
+    # these tests hold one command for seconds; the watchdog that holds a silent ground station's
+    # vehicle (command_timeout_s) has a test of its own
+    kw.setdefault("command_timeout_s", 30.0)
     lines: list[str] = []
     drone = open_drone(fake.url, log=lines.append, **kw)
     drone.lines = lines
@@ -114,6 +117,35 @@ def test_holds_the_link_up_altitude_and_holds_position(fake):
         m = setpoints(fake)[-1][1]
         assert m.coordinate_frame == ML.MAV_FRAME_LOCAL_NED and m.type_mask == 0x9F8
         assert m.z == pytest.approx(-1.5, abs=0.06) and abs(m.vx) + abs(m.vy) == 0.0
+    finally:
+        drone.close()
+
+
+@pytest.mark.parametrize("fake", [{"armed": True, "mode": GUIDED, "altitude": 1.5}], indirect=True)
+def test_a_ground_station_that_stops_sending_gets_its_vehicle_held(fake):
+    """No `send` for command_timeout_s (the station's sender thread stalled or died): the stream
+    turns into position holds by itself, counted and logged, and flies again on the next send."""
+    drone = adapter(fake, command_timeout_s=0.5)
+    drone.connect(5.0)
+    try:
+        assert wait_until(lambda: drone.frame == "map")
+        sent = time.monotonic()
+        drone.send(VelocityCommand(0.3, 0.0, 0.0, 0.0, "map"))  # East
+        time.sleep(1.5)
+        sps = setpoints(fake, sent + 0.1)
+        early = [m for t, m in sps if t < sent + 0.4]
+        late = [m for t, m in sps if t > sent + 0.7]
+        assert early and all(m.type_mask == 0x5C7 and m.vy == pytest.approx(0.3, abs=0.02) for m in early)
+        assert len(late) >= 10 and all(m.type_mask == 0x9F8 and m.vx == m.vy == 0.0 for m in late)
+        assert late[-1].z == pytest.approx(-1.5, abs=0.06)  # the altitude it flew at
+        held = drone.stats()["stale_holds"]
+        assert held >= 10 and any("no command for" in line for line in drone.lines)
+        again = time.monotonic()
+        drone.send(VelocityCommand(0.0, 0.3, 0.0, 0.0, "map"))  # North
+        time.sleep(0.3)
+        m = setpoints(fake, again + 0.1)[-1][1]
+        assert m.type_mask == 0x5C7 and m.vx == pytest.approx(0.3, abs=0.02)
+        assert any("commands again" in line for line in drone.lines)
     finally:
         drone.close()
 

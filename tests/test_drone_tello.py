@@ -100,7 +100,7 @@ def test_rc_signs_scale_and_clamp():
 
 
 def test_sequence_keepalive_and_land_after_the_last_rc(tello):
-    drone = open_drone(tello.url, max_speed=0.5)
+    drone = open_drone(tello.url, max_speed=0.5, command_timeout_s=30.0)  # one command held for 2 s
     drone.connect(3.0)
     try:
         assert [c for _, c in tello.received][:2] == ["command", "battery?"]
@@ -128,6 +128,30 @@ def test_sequence_keepalive_and_land_after_the_last_rc(tello):
         cmds = [c for _, c in tello.received]
         assert cmds[-1] == "land" and cmds[-2] == "rc 0 0 0 0"  # nothing after land, an rc 0 just before
         assert drone.stats()["keepalives"] >= 3
+    finally:
+        drone.close()
+
+
+def test_a_ground_station_that_stops_sending_gets_rc_zero(tello):
+    """No `send` for command_timeout_s: the rc stream turns to ``rc 0 0 0 0`` (the Tello hovers)
+    by itself, counted, and follows the next send again."""
+    lines: list[str] = []
+    drone = open_drone(tello.url, max_speed=0.5, command_timeout_s=0.5, log=lines.append)
+    drone.connect(3.0)
+    try:
+        sent = time.monotonic()
+        drone.send(VelocityCommand(0.3, 0.0, 0.0, 0.0, "body"))
+        time.sleep(1.5)
+        rcs = [(t, rc) for t, rc in tello.rcs() if t > sent]
+        early = [rc for t, rc in rcs if t < sent + 0.4]
+        assert early and early[-1] == (0, 3, 0, 0) and set(early) <= {(0, 3, 0, 0), (0, 0, 0, 0)}
+        late = [rc for t, rc in rcs if t > sent + 0.7]
+        assert late and set(late) == {(0, 0, 0, 0)}
+        assert drone.stats()["stale_holds"] >= 10 and any("no command for" in line for line in lines)
+        again = time.monotonic()
+        drone.send(VelocityCommand(0.0, 0.2, 0.0, 0.0, "body"))
+        time.sleep(0.3)
+        assert [rc for t, rc in tello.rcs() if t > again][-1] == (-2, 0, 0, 0)
     finally:
         drone.close()
 

@@ -188,7 +188,8 @@ def test_the_adapter_takes_off_flies_and_lands_the_vehicle_over_udp():
         log=lambda s: None,
     )
     vehicle.start()
-    drone = open_drone(f"mavlink:udpin:127.0.0.1:{port}", max_speed=0.5)
+    # each command is held for 1.5 s (no watchdog hold in between)
+    drone = open_drone(f"mavlink:udpin:127.0.0.1:{port}", max_speed=0.5, command_timeout_s=5.0)
     try:
         drone.connect(5.0)
         assert drone.frame == "map" and drone.telemetry().armed is False

@@ -16,6 +16,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from depthnet.drone.base import DroneAdapter  # noqa: E402
 from depthnet.export.exporter import export_onnx  # noqa: E402
 from depthnet.models import build_model  # noqa: E402
 from depthnet.station.cli import main  # noqa: E402
@@ -196,3 +197,93 @@ def test_the_adapter_guard_holds_the_supervisor_bounds():
         assert fast.speed == pytest.approx(0.3) and fast.yaw_rate == pytest.approx(math.radians(20.0))
     finally:
         flight.adapter.close()
+
+
+class Flaky(DroneAdapter):
+    """An in-process adapter in the map frame whose telemetry raises from read ``fail_from`` to
+    ``fail_until`` (None: for good); it records its calls."""
+
+    def __init__(self, fail_from: int, fail_until: int | None = None, **options):
+        super().__init__("flaky", **options)
+        self.fail_from, self.fail_until, self.reads = fail_from, fail_until, 0
+        self.calls: list[tuple[float, str]] = []
+
+    def connect(self, timeout_s=5.0):
+        self.calls.append((time.monotonic(), "connect"))
+
+    def send(self, cmd, command=None):
+        self.calls.append((time.monotonic(), "send"))
+
+    def hold(self):
+        self.calls.append((time.monotonic(), "hold"))
+
+    def land(self, timeout_s=30.0):
+        self.calls.append((time.monotonic(), "land"))
+
+    def telemetry(self):
+        from depthnet.follow.types import Telemetry
+
+        self.reads += 1
+        if self.reads > self.fail_from and (self.fail_until is None or self.reads <= self.fail_until):
+            raise RuntimeError("telemetry link broke")
+        return Telemetry(t=time.monotonic(), link_alive=True, pose=(0.0, 0.0, 1.0, 0.0))
+
+    def names(self) -> list[str]:
+        return [c for _, c in self.calls]
+
+
+def fly_frames(flight, seconds: float) -> None:
+    """Start the flight on its first frame, then frames at 10 Hz as the live loop gives them: a
+    command 1 m ahead (East, map frame)."""
+    from depthnet.follow.controller import Command
+
+    flight.connect()
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not flight.landed:
+        cmd = Command(t=time.monotonic(), mode="TRACK", psi_c=0.0, p_c=(1.0, 0.0))
+        flight.on_frame(cmd, (0.0, 0.0, 0.0), None, 100.0, 0.0)
+        if flight.thread is None:
+            flight.start()
+        time.sleep(0.1)
+
+
+def test_failing_setpoints_hold_the_vehicle_then_land_it(caplog):
+    """The setpoints failing for good (an exception in the sender thread) while the frames still
+    come: the vehicle is held at once, not left streaming its last velocity, and landed after
+    link_land_s; the failures are counted and logged once a second, not at the setpoint rate."""
+    from depthnet.follow.safety import SafetyConfig
+    from depthnet.station.flight import Flight
+
+    adapter = Flaky(fail_from=20, setpoint_hz=20.0)
+    flight = Flight(adapter, SafetyConfig(link_land_s=1.5))
+    with caplog.at_level("ERROR", logger="depthnet.station.flight"):
+        fly_frames(flight, 4.0)
+        flight.thread.join(5.0)
+    assert not flight.thread.is_alive() and flight.landed and flight.exit_action == "land"
+    names = adapter.names()
+    first_hold = names.index("hold")
+    assert names[1:first_hold].count("send") >= 3 and "send" not in names[first_hold:]
+    assert names[-1] == "land" and names.count("land") == 1
+    holds = [t for t, c in adapter.calls if c == "hold"]
+    assert adapter.calls[-1][0] - holds[0] == pytest.approx(1.5, abs=0.25) and len(holds) >= 20
+    stats = flight.stats()
+    assert stats["setpoint_failures"] == len(holds) + 1 and stats["landed"]
+    logged = [r.getMessage() for r in caplog.records if "setpoint failed" in r.getMessage()]
+    assert 2 <= len(logged) <= 3 and "telemetry link broke" in logged[0] and "landing" in logged[-1]
+    flight.finish("end")
+    assert adapter.names().count("land") == 1  # finish does not land it again
+
+
+def test_setpoints_that_fail_for_a_moment_hold_then_fly_on():
+    from depthnet.follow.safety import SafetyConfig
+    from depthnet.station.flight import Flight
+
+    adapter = Flaky(fail_from=20, fail_until=40, setpoint_hz=20.0)
+    flight = Flight(adapter, SafetyConfig(link_land_s=1.5))
+    fly_frames(flight, 3.0)
+    flight.finish("end")
+    names = adapter.names()
+    first, last = names.index("hold"), len(names) - 1 - names[::-1].index("hold")
+    assert "send" not in names[first:last] and names[last:].count("send") >= 10
+    assert names[-1] == "land" and names.count("land") == 1  # landed by finish (--on-exit land)
+    assert 5 <= flight.stats()["setpoint_failures"] <= 20

@@ -9,7 +9,9 @@ An adapter owns the link to one vehicle. The ground station (and the simulator) 
 2. ``takeoff(altitude_m, timeout_s)`` only when the user asked for it (``--takeoff``).
 3. ``send(cmd, command)`` for every supervised velocity setpoint (`depthnet.follow.types.
    VelocityCommand`: m/s and rad/s in the map frame, ENU, or the body frame, FLU); the adapter
-   streams the latest one at its own rate (``setpoint_hz``) whatever the inference rate. ``command``
+   streams the latest one at its own rate (``setpoint_hz``) whatever the inference rate, and a
+   hold instead once no ``send`` came for ``command_timeout_s`` (`streamed`: the ground station's
+   sender stalled or died; the vehicle is not left flying its last velocity). ``command``
    is the controller's command as JSON (`depthnet.follow.controller.Command.to_json`), for adapters
    that forward it (``udp://``).
 4. ``hold()``: zero velocity, hold position (a stalled video, the supervisor's hold).
@@ -18,8 +20,9 @@ An adapter owns the link to one vehicle. The ground station (and the simulator) 
 ``telemetry()`` returns the latest `depthnet.follow.types.Telemetry`; ``stats()`` the counters
 that go into the run's summary (``setpoints_sent``, ...).
 
-Every adapter takes the options ``setpoint_hz``, ``max_speed`` (m/s), ``max_yaw_rate`` (rad/s) and
-``log`` (a callable taking one line); ``frame`` says which frame it flies now ("map" once the
+Every adapter takes the options ``setpoint_hz``, ``max_speed`` (m/s), ``max_yaw_rate`` (rad/s),
+``command_timeout_s`` (default: five setpoint periods, at least 0.5 s) and ``log`` (a callable
+taking one line); ``frame`` says which frame it flies now ("map" once the
 vehicle reports odometry). `clamp_command` is the adapters' last guard after the supervisor's.
 """
 
@@ -66,8 +69,9 @@ class DroneAdapter(ABC):
 
     Options every adapter takes: ``setpoint_hz`` (the streaming rate), ``max_speed`` (m/s) and
     ``max_yaw_rate`` (rad/s), the adapter's last guard after the supervisor's (`clamp_command`
-    on every setpoint), and ``log``, a callable taking one line of text (default: the
-    ``depthnet.drone`` logger at INFO).
+    on every setpoint), ``command_timeout_s`` (a streaming adapter holds once no `send` came for
+    this long; default five setpoint periods, at least 0.5 s) and ``log``, a callable taking one
+    line of text (default: the ``depthnet.drone`` logger at INFO).
     """
 
     scheme: str = ""
@@ -81,12 +85,16 @@ class DroneAdapter(ABC):
         setpoint_hz: float = 20.0,
         max_speed: float = DEFAULT_MAX_SPEED,
         max_yaw_rate: float = DEFAULT_MAX_YAW_RATE,
+        command_timeout_s: float | None = None,
         log: Callable[[str], None] | None = None,
     ) -> None:
+        if command_timeout_s is None and isinstance(setpoint_hz, int | float) and setpoint_hz > 0:
+            command_timeout_s = max(0.5, 5.0 / setpoint_hz)
         for name, v in (
             ("setpoint_hz", setpoint_hz),
             ("max_speed", max_speed),
             ("max_yaw_rate", max_yaw_rate),
+            ("command_timeout_s", command_timeout_s),
         ):
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{url}: {name} must be a positive number, got {v!r}")
@@ -94,13 +102,51 @@ class DroneAdapter(ABC):
         self.setpoint_hz = float(setpoint_hz)
         self.max_speed = float(max_speed)
         self.max_yaw_rate = float(max_yaw_rate)
+        self.command_timeout_s = float(command_timeout_s)
         self.log = log or logging.getLogger("depthnet.drone").info
         self.last: VelocityCommand = HOLD
+        #: when `send` last set ``last`` (None: a command of the adapter's own, e.g. its take-off's)
+        self.last_at: float | None = None
+        #: setpoints streamed as a hold because no `send` came for ``command_timeout_s``
+        self.stale_holds = 0
+        self._stale = False
         self.lock = threading.Lock()
 
     def clamp(self, cmd: VelocityCommand) -> VelocityCommand:
         """`clamp_command` with this adapter's bounds."""
         return clamp_command(cmd, self.max_speed, self.max_yaw_rate)
+
+    def accept(self, cmd: VelocityCommand) -> None:
+        """Keep ``cmd`` (a `send`) as the command to stream, stamped now."""
+        with self.lock:
+            self.last, self.last_at = cmd, time.monotonic()
+
+    def own(self, cmd: VelocityCommand) -> None:
+        """Stream ``cmd``, a command of the adapter's own (take-off, the zero velocity after it):
+        no watchdog until the next `send`."""
+        with self.lock:
+            self.last, self.last_at = cmd, None
+
+    def streamed(self, now: float) -> VelocityCommand:
+        """The command a streaming adapter sends ``now``: the last one, or a hold when the last
+        `send` is older than ``command_timeout_s`` (counted in ``stale_holds``; logged once per
+        stall, and once when commands come again)."""
+        with self.lock:
+            cmd, at = self.last, self.last_at
+        stale = at is not None and now - at > self.command_timeout_s
+        if stale != self._stale:
+            self._stale = stale
+            if stale:
+                self.log(
+                    f"{self.url}: no command for {now - at:.2f} s (command_timeout_s "
+                    f"{self.command_timeout_s:g}): holding until the next one"
+                )
+            else:
+                self.log(f"{self.url}: commands again ({self.stale_holds} setpoints held so far)")
+        if stale:
+            self.stale_holds += 1
+            return HOLD
+        return cmd
 
     @abstractmethod
     def connect(self, timeout_s: float = 5.0) -> None: ...

@@ -371,8 +371,7 @@ class MavlinkDrone(DroneAdapter):
         )
 
     def _send_setpoint(self, now: float) -> None:
-        with self.lock:
-            cmd = self.last
+        cmd = self.streamed(now)
         frame, mask, (x, y, z, vx, vy, vz, yaw, rate) = self.setpoint(cmd, now)
         boot_ms = int((now - self._t0) * 1000) & 0xFFFFFFFF
         self._mav(
@@ -393,8 +392,7 @@ class MavlinkDrone(DroneAdapter):
         return "map" if self._odometry(time.monotonic()) is not None else "body"
 
     def send(self, cmd: VelocityCommand, command: dict[str, Any] | None = None) -> None:
-        with self.lock:
-            self.last = cmd
+        self.accept(cmd)
 
     def _wait(self, pred, timeout_s: float) -> bool:
         with self._cond:
@@ -470,8 +468,7 @@ class MavlinkDrone(DroneAdapter):
         self.timings["ekf_wait_s"] = time.monotonic() - start
         ground = self._odometry(time.monotonic())[0].z
         target = ground - float(altitude_m)
-        with self.lock:
-            self.last = VelocityCommand(frame="map")  # zero velocity, not a position hold
+        self.own(VelocityCommand(frame="map"))  # zero velocity, not a position hold
         self._hold_pose = None
         if self.autopilot == "ardupilot":
             self.set_mode(FOLLOW_MODE["ardupilot"])
@@ -513,8 +510,7 @@ class MavlinkDrone(DroneAdapter):
         self.log(
             f"{self.url}: at {ground - self._msgs['LOCAL_POSITION_NED'][1].z:.2f} m, took {time.monotonic() - start:.1f} s"
         )
-        with self.lock:
-            self.last = VelocityCommand(frame="map")
+        self.own(VelocityCommand(frame="map"))
 
     def land(self, timeout_s: float = 30.0) -> None:
         """MAV_CMD_NAV_LAND (or the LAND mode), stop streaming, wait until disarmed. A disarmed
@@ -579,6 +575,7 @@ class MavlinkDrone(DroneAdapter):
         span = self._stream_span
         return {
             "setpoints_sent": self.setpoints_sent,
+            "stale_holds": self.stale_holds,
             "setpoint_rate_hz": self._stream_pairs / span if span > 0 else 0.0,
             "largest_gap_s": self.largest_gap_s,
             "max_speed_reported_m_s": self.max_speed_reported,

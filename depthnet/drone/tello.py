@@ -220,8 +220,7 @@ class TelloDrone(DroneAdapter):
         while not self._stop.wait(period):
             if not self._streaming:
                 continue
-            with self.lock:
-                cmd = self.last
+            cmd = self.streamed(time.monotonic())
             rc = rc_values(
                 cmd,
                 max_speed=self.max_speed,
@@ -290,20 +289,17 @@ class TelloDrone(DroneAdapter):
                     raise DroneError(
                         f"{self.url}: take-off to {altitude_m:g} m not reached within {timeout_s:g} s"
                     )
-                with self.lock:
-                    self.last = climb
+                self.own(climb)
                 self._streaming = True
                 time.sleep(0.05)
         finally:
-            with self.lock:
-                self.last = VelocityCommand(frame="body")
+            self.own(VelocityCommand(frame="body"))
             self._streaming = True
 
     def send(self, cmd: VelocityCommand, command: dict[str, Any] | None = None) -> None:
         if not cmd.hold and cmd.frame != "body":
             self.map_without_odometry += 1
-        with self.lock:
-            self.last = cmd
+        self.accept(cmd)
 
     def land(self, timeout_s: float = 30.0) -> None:
         """``rc 0 0 0 0``, stop the rc stream, then ``land`` (its ``ok`` comes once on the ground)."""
@@ -330,6 +326,7 @@ class TelloDrone(DroneAdapter):
     def stats(self) -> dict[str, Any]:
         return {
             "setpoints_sent": self.rc_sent,
+            "stale_holds": self.stale_holds,
             "keepalives": self.keepalives,
             "largest_gap_s": self.largest_gap_s,
             "map_without_odometry": self.map_without_odometry,

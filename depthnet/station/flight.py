@@ -7,11 +7,15 @@ command, the pose of the adapter's telemetry (map frame when it has one: odometr
 frame) and the obstacles of the frame's depth map go through `Supervisor.supervise`; the sender
 thread calls `Supervisor.velocity` at ``--setpoint-hz`` with the latest pose and sends the result,
 holds or lands (a stalled video: hold after ``--frame-timeout-s``, land after ``--link-land-s``).
+A setpoint that fails (an exception in the supervisor, the telemetry or the adapter) holds the
+vehicle, and failing for ``--link-land-s`` lands it; the failures are counted
+(``setpoint_failures``) and logged once a second. Should the sender thread stall or die, the
+streaming adapters hold by themselves after ``command_timeout_s`` (`depthnet.drone.base`).
 
 `finish` runs the on-exit action (``--on-exit land|hover``) whatever ended the run: the source's
 end, Ctrl-C, SIGTERM (the command line turns it into KeyboardInterrupt) or an exception in the
 loop; it is idempotent. Its counters (`stats`) go into the summary: ``interventions``, ``landed``,
-``setpoints_sent``, ``max_speed_m_s`` (the fastest the drone moved: the telemetry's velocity, else
+``setpoints_sent``, ``setpoint_failures``, ``max_speed_m_s`` (the fastest the drone moved: the telemetry's velocity, else
 the fastest setpoint sent) and ``adapter`` (the adapter's own `stats`: for MAVLink the setpoint rate
 and largest gap on the wire, the vehicle's reported speeds and the link / arm / take-off timings).
 """
@@ -54,11 +58,15 @@ class Flight:
         self.lock = threading.Lock()
         self.stop = threading.Event()
         self.thread: threading.Thread | None = None
-        self.landed = False
+        self.landed = self.landing = False
+        self.land_lock = threading.Lock()
         self.exit_action: str | None = None
         self.max_speed = 0.0
         self.finished = False
         self.command: dict[str, Any] | None = None
+        self.failures = 0  # setpoint ticks that raised
+        self.failing_since: float | None = None
+        self.failures_logged_at: float | None = None
 
     # ----------------------------------------------------------------- start
     def connect(self, timeout_s: float = 5.0) -> str:
@@ -138,11 +146,44 @@ class Flight:
             t0 = time.monotonic()
             try:
                 self.tick()
-            except Exception as e:  # a failed send never kills the thread; finish() lands
-                log.error("[ground-station] setpoint failed: %s", e)
+                self._recovered(t0)
+            except Exception as e:  # a failed setpoint never kills the thread: hold, then land
+                self._failed(t0, e)
             if self.landed:
                 return
             self.stop.wait(max(0.0, period - (time.monotonic() - t0)))
+
+    def _failed(self, now: float, error: Exception) -> None:
+        """A setpoint failed: the adapter holds (it would otherwise stream the last velocity);
+        failing for ``link_land_s`` lands. Logged at the first failure, then once a second."""
+        self.failures += 1
+        if self.failing_since is None:
+            self.failing_since = now
+        failing = now - self.failing_since
+        action = "land" if failing >= self.safety.link_land_s else "hold"
+        say = action == "land" or self.failures_logged_at is None or now - self.failures_logged_at >= 1.0
+        if say:
+            self.failures_logged_at = now
+            log.error(
+                "[ground-station] setpoint failed (%d in all, failing for %.1f s): %s: %s",
+                self.failures,
+                failing,
+                error,
+                "landing" if action == "land" else f"holding; landing after {self.safety.link_land_s:g} s",
+            )
+        try:
+            if action == "land":
+                self._land()
+            else:
+                self.adapter.hold()
+        except Exception as e:  # the adapter itself is broken: finish() lands or closes it
+            if say:
+                log.error("[ground-station] the adapter's %s failed too: %s", action, e)
+
+    def _recovered(self, now: float) -> None:
+        if self.failing_since is not None:
+            log.info("[ground-station] setpoints again after %.1f s of failures", now - self.failing_since)
+        self.failing_since = self.failures_logged_at = None
 
     def tick(self) -> None:
         """One setpoint: the supervisor's velocity from the latest pose, sent, held or landed."""
@@ -161,10 +202,18 @@ class Flight:
         self.max_speed = max(self.max_speed, speed)
 
     def _land(self) -> None:
-        if not self.landed:
+        """Land once, from the sender thread or `finish`, whichever comes first."""
+        with self.land_lock:
+            if self.landed or self.landing:
+                return
+            self.landing = True
+        try:
             self.adapter.land()
-            self.landed = True
-            self.exit_action = self.exit_action or "land"
+        except BaseException:
+            self.landing = False  # finish() tries again
+            raise
+        self.landed = True
+        self.exit_action = self.exit_action or "land"
 
     # ----------------------------------------------------------------- end
     def finish(self, reason: str = "") -> None:
@@ -175,6 +224,8 @@ class Flight:
         self.stop.set()
         if self.thread is not None:
             self.thread.join(5.0)
+            if self.landing:  # the sender thread is landing (the supervisor's or failing setpoints)
+                self.thread.join(60.0)
         try:
             if not self.landed:
                 if self.on_exit == "land":
@@ -196,6 +247,7 @@ class Flight:
             "landed": bool(self.landed),
             "exit_action": self.exit_action,
             "setpoints_sent": int(sent),
+            "setpoint_failures": self.failures,
             "max_speed_m_s": round(self.max_speed, 4),
             "adapter": _jsonable(self.adapter.stats()),
         }
