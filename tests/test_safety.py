@@ -200,6 +200,46 @@ def test_obstacle_stops_the_motion_towards_it():
     assert tick.command.vx == pytest.approx((0.85 - 0.8) / 0.2) and "obstacle" in tick.reasons
 
 
+def test_obstacles_out_of_view_are_remembered_for_obstacle_memory_s():
+    """Map frame: a wall seen ahead is remembered once the drone has turned its back on it, so
+    backing into it is barred; a remembered point back in view that the camera no longer sees is
+    forgotten, and so is one older than obstacle_memory_s or farther than 3 m."""
+    s = sup(obstacle_memory_s=2.0)
+    narrow = math.radians(30.0)
+    none = np.zeros((0, 2))
+    wall = np.array([[0.7, y] for y in np.linspace(-0.3, 0.3, 7)])  # 0.7 m East
+    east, west = (0.0, 0.0, 0.0), (0.0, 0.0, math.pi)
+    assert len(s.supervise(0.0, search(0.0), east, obstacles=wall, half_fov=narrow).obstacles) == 7
+    # facing West, the wall behind: remembered; a setpoint East (backwards) is barred
+    sp = s.supervise(0.1, search(0.1, (0.5, 0.0), math.pi), west, obstacles=none, half_fov=narrow)
+    tick = s.velocity(0.1, west)
+    assert len(sp.obstacles) == 7 and tick.command.vx <= 1e-9 and "obstacle" in tick.reasons
+    # facing East again, the camera sees no wall: the points in view go
+    sp = s.supervise(0.2, search(0.2, (0.5, 0.0)), east, obstacles=none, half_fov=narrow)
+    tick = s.velocity(0.2, east)
+    assert len(sp.obstacles) == 0 and tick.command.vx == pytest.approx(0.5) and "obstacle" not in tick.reasons
+    # seen, turned away from, then older than obstacle_memory_s: forgotten
+    s.supervise(0.3, search(0.3), east, obstacles=wall, half_fov=narrow)
+    assert (
+        len(
+            s.supervise(
+                2.2, search(2.2, (0.0, 0.0), math.pi), west, obstacles=none, half_fov=narrow
+            ).obstacles
+        )
+        == 7
+    )
+    sp = s.supervise(2.4, search(2.4, (0.5, 0.0), math.pi), west, obstacles=none, half_fov=narrow)
+    tick = s.velocity(2.4, west)
+    assert (
+        len(sp.obstacles) == 0 and tick.command.vx == pytest.approx(0.25) and "obstacle" not in tick.reasons
+    )
+    # seen, then 3.2 m away (out of view behind): forgotten
+    s.supervise(2.5, search(2.5), east, obstacles=wall, half_fov=narrow)
+    far_west = (-2.5, 0.0, math.pi)
+    sp = s.supervise(2.6, search(2.6, (-2.5, 0.0), math.pi), far_west, obstacles=none, half_fov=narrow)
+    assert len(sp.obstacles) == 0
+
+
 def _barrier_excess(tick, p, obstacles, target=None, cfg=SafetyConfig()):
     """How far the tick's velocity exceeds the approach speed each obstacle (and the person)
     allows at position ``p`` (<= 0: every barrier holds)."""

@@ -329,7 +329,8 @@ class Supervisor:
         old, ages = self.memory
         if len(old):
             r = old - np.asarray(p_d)
-            bearing = np.abs(np.vectorize(wrap_angle)(np.arctan2(r[:, 1], r[:, 0]) - psi_d))
+            off = np.arctan2(r[:, 1], r[:, 0]) - psi_d
+            bearing = np.abs(np.arctan2(np.sin(off), np.cos(off)))  # |off| wrapped to [0, pi]
             keep = (t - ages <= self.config.obstacle_memory_s) & (np.hypot(r[:, 0], r[:, 1]) <= 3.0)
             if fov is not None:
                 keep &= bearing > fov
