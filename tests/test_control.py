@@ -330,3 +330,20 @@ def test_hold_flag_and_body_frame_rules():
             ControllerConfig(frame="body", offset=offset)
     with pytest.raises(ValueError, match="frame must be one of"):
         ControllerConfig(frame="world")
+
+
+def test_a_map_frame_step_without_a_pose_holds_and_changes_nothing():
+    """The odometry lost (pose None in the map frame): a held command, the mode and counters as
+    they were; before any setpoint its position is null in the JSON."""
+    ctrl = TrackingController(ControllerConfig())
+    first = ctrl.step(0.0, None, [])
+    assert first.hold and first.mode == SEARCH and first.to_json()["x_c"] is None
+    assert (ctrl.detect_count, ctrl.not_detect_count) == (0, 0)
+    drone = Drone(0.0, 0.0, math.radians(45.0))
+    cmds = fly(ctrl, drone, TARGET, 40)
+    assert cmds[-1].mode == TRACK
+    counts, last = (ctrl.detect_count, ctrl.not_detect_count), cmds[-1]
+    lost = ctrl.step(40 * DT, None, observe(drone, TARGET))
+    assert lost.hold and lost.mode == TRACK and (ctrl.detect_count, ctrl.not_detect_count) == counts
+    assert (lost.p_c, lost.psi_c) == (ctrl.hold_p, ctrl.hold_psi) and lost.t == pytest.approx(40 * DT)
+    assert last.p_c == ctrl.hold_p

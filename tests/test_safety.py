@@ -410,8 +410,30 @@ def test_stalled_frames_hold_then_land():
     assert [r for _, r, _ in s.events] == ["frame_timeout_hold", "link_lost_land"]
 
 
+def test_a_lost_pose_in_the_map_frame_holds_then_lands():
+    """Map frame, the pose gone (odometry lost): hold at once, counted once an episode; a frame
+    meanwhile says hold and leaves the setpoint alone; the pose back, the drone flies to the last
+    setpoint; lost for link_land_s: land, for good."""
+    s = sup(link_land_s=2.0)
+    s.supervise(0.0, search(0.0, (0.4, 0.0)), (0.0, 0.0, 0.0), half_fov=WIDE)
+    assert s.velocity(0.05, (0.0, 0.0, 0.0)).command.vx == pytest.approx(0.5)
+    ticks = [s.velocity(0.1 + 0.05 * k, None) for k in range(10)]
+    assert {t.action for t in ticks} == {HOLD_ACTION} and all(t.command.hold for t in ticks)
+    assert ticks[0].reasons == ("odometry_lost_hold",) and s.counts()["odometry_lost_hold"] == 1
+    sp = s.supervise(0.3, search(0.3, (-3.0, 0.0)), None, half_fov=WIDE)
+    assert sp.action == HOLD_ACTION and sp.reasons == ("odometry_lost_hold",) and sp.p == (0.0, 0.0)
+    assert s.setpoint.p == (0.4, 0.0)  # unplaced: the frame's command changed nothing
+    back = s.velocity(0.7, (0.2, 0.0, 0.0))
+    assert back.action == FLY and back.command.vx == pytest.approx(0.2 / 0.5)
+    assert s.velocity(0.75, None).action == HOLD_ACTION and s.counts()["odometry_lost_hold"] == 2
+    assert s.velocity(2.7, None).action == HOLD_ACTION  # 1.95 s
+    assert s.velocity(2.76, None).reasons == ("odometry_lost_land",)
+    assert s.velocity(2.8, (0.1, 0.0, 0.0)).action == LAND  # final
+    assert s.counts() == {"speed_limit": 1, "odometry_lost_hold": 2, "odometry_lost_land": 1}
+
+
 def test_every_reason_is_named_and_logged_once_per_onset():
-    assert len(REASONS) == 10 and len(set(REASONS)) == 10
+    assert len(REASONS) == 12 and len(set(REASONS)) == 12
     seen = []
     s = Supervisor(SafetyConfig(), on_event=lambda t, r, text: seen.append(r))
     s.supervise(0.0, search(0.0, (3.0, 0.0)), (0.0, 0.0, 0.0), half_fov=WIDE)

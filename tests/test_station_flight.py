@@ -35,14 +35,18 @@ from depthnet.follow.types import Telemetry
 class Recorder(DroneAdapter):
     def __init__(self, url, **options):
         super().__init__(url, **options)
-        path, _, fail = url.split(":", 1)[1].partition("?fail=")
-        self.path, self.fail, self.frames, self.sent = path, int(fail or 0), 0, 0
+        path, _, query = url.split(":", 1)[1].partition("?")
+        opts = dict(kv.split("=") for kv in query.split("&") if kv)
+        self.path, self.frames, self.sent = path, 0, 0
+        self.fail, self.lose = int(opts.get("fail", 0)), float(opts.get("lose", 0))
+        self.t0 = time.monotonic()
 
     def _log(self, call, **kw):
         with open(self.path, "a") as f:
             f.write(json.dumps({"call": call, **kw}) + "\\n")
 
     def connect(self, timeout_s=5.0):
+        self.t0 = time.monotonic()
         self._log("connect")
 
     def takeoff(self, altitude_m, timeout_s=60.0):
@@ -65,8 +69,10 @@ class Recorder(DroneAdapter):
         self.frames += 1
         if self.fail and self.frames > self.fail:
             raise RuntimeError("telemetry link broke")
-        # ?fail=N: a pose (the map frame: the loop itself reads the telemetry), broken after N calls
-        return Telemetry(t=time.monotonic(), link_alive=True, pose=(0.0, 0.0, 1.0, 0.0) if self.fail else None)
+        # ?fail=N: a pose (the map frame: the loop itself reads the telemetry), broken after N calls;
+        # ?lose=S: a pose for S seconds after connect, then none (the odometry lost)
+        posed = self.fail or (self.lose and time.monotonic() - self.t0 < self.lose)
+        return Telemetry(t=time.monotonic(), link_alive=True, pose=(0.0, 0.0, 1.0, 0.0) if posed else None)
 
     def stats(self):
         return {"setpoints_sent": self.sent}
@@ -166,6 +172,35 @@ def test_on_exit_runs_on_an_error_in_the_loop(model, tmp_path):
     _, err = p.communicate(timeout=120)
     assert p.returncode != 0 and "telemetry link broke" in err
     assert [r["call"] for r in calls(log)][-2:] == ["land", "close"]
+
+
+def test_a_lost_odometry_holds_the_drone_then_lands_it(model, tmp_path):
+    """The map frame's pose gone mid-flight (the EKF lost its position): the station goes on, the
+    supervisor holds at once and lands after --link-land-s; the lines and the summary say why."""
+    log = tmp_path / "calls.jsonl"
+    p = station(model, tmp_path, "--drone", f"rec:{log}?lose=2", "--link-land-s", 1.0, "--max-frames", 100000)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and not any(r["call"] == "land" for r in calls(log)):
+        time.sleep(0.2)
+    assert p.poll() is None, p.communicate()[1]  # still running: no crash on a missing pose
+    time.sleep(0.5)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    c = calls(log)
+    names = [r["call"] for r in c]
+    assert names.count("land") == 1 and names[-1] == "close" and "hover" not in names
+    land = names.index("land")
+    sent = [r for r in c[:land] if r["call"] == "send"]
+    assert any(r["frame"] == "map" and not r["hold"] for r in sent)  # flew while posed
+    assert sent[-1]["hold"] and "send" not in names[land:]  # held up to the landing, nothing after
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["landed"] is True and s["live"]["exit_action"] == "land"
+    assert s["interventions"]["odometry_lost_hold"] >= 1 and s["interventions"]["odometry_lost_land"] == 1
+    lines = [json.loads(t) for t in (tmp_path / "out.jsonl").read_text().splitlines()]
+    lost = [ln for ln in lines if "odometry_lost_hold" in ln["control"]["safety"]["interventions"]]
+    assert lost and all(ln["control"]["safety"]["action"] == "hold" and ln["control"]["hold"] for ln in lost)
+    assert "Traceback" not in err and "no odometry" in err
 
 
 def test_flight_options_are_checked(model, tmp_path, capsys):

@@ -69,7 +69,10 @@ pedestrian), but not for the position: p_c holds its last value (the drone's pos
 position command was made yet in this TRACK phase).
 
 ``hold`` marks a command that repeats the last setpoint (a SEARCH wait, a TRACK step without a
-target): nothing new was measured. Every other command is a new setpoint.
+target): nothing new was measured. Every other command is a new setpoint. In the map frame a
+step without a pose (the odometry lost) can place nothing: it returns a held command (x_c, y_c
+null before any setpoint) and leaves the counters and the mode as they were; the safety
+supervisor holds the drone meanwhile (``odometry_lost_hold``).
 
 Body frame (``ControllerConfig.frame = "body"``), for a ground station without the drone's
 odometry: every step uses p_d = (0, 0), psi_d = 0 whatever pose is passed, so each new setpoint
@@ -310,9 +313,12 @@ class TrackingController:
     ) -> Command:
         """One control step at time ``t`` (s) for the pose (x, y, yaw) and this frame's
         measurements [(Detection, D_XY or None, psi_r in rad)]; returns the command. In the body
-        frame the pose is ignored (None allowed): (0, 0, 0)."""
+        frame the pose is ignored (None allowed): (0, 0, 0); in the map frame None (no odometry)
+        gives a held command and changes nothing."""
         cfg = self.config
         body = cfg.frame == "body"
+        if not body and drone_pose is None:
+            return self._command(t, self.mode, False, hold=True)
         x_d, y_d, psi_d = (0.0, 0.0, 0.0) if body else (float(v) for v in drone_pose)
         p_d = (x_d, y_d)
         idx = self.choose(measurements)
@@ -359,8 +365,8 @@ class TrackingController:
             t=float(t),
             mode=mode,
             reference=self.config.frame,
-            psi_c=self.hold_psi,
-            p_c=self.hold_p,
+            psi_c=math.nan if self.hold_psi is None else self.hold_psi,
+            p_c=(math.nan, math.nan) if self.hold_p is None else self.hold_p,
             switched=switched,
             track_id=self.target_id,
             detect_count=self.detect_count,

@@ -44,7 +44,11 @@ Limits (`SafetyConfig`, defaults in brackets) and the intervention each one coun
 - ``target_lost_land``: no target for ``lost_land_s`` (30 s; the controller searches meanwhile):
   land;
 - ``frame_timeout_hold`` / ``link_lost_land``: no fresh frame for ``frame_timeout_s`` (1 s): hold;
-  for ``link_land_s`` (5 s): land.
+  for ``link_land_s`` (5 s): land;
+- ``odometry_lost_hold`` / ``odometry_lost_land``: in the map frame, no pose (the odometry lost,
+  ``pose`` None in either call): hold at once, since nothing can be placed or flown to; for
+  ``link_land_s``: land. The frames' commands meanwhile change nothing; the pose back, the drone
+  flies the last setpoint again.
 
 The position clamps run in the order min_distance, geofence, speed_limit. The velocity caps:
 blind_speed, then speed_limit, then the barriers (obstacle, min_distance) all at once: the
@@ -82,6 +86,8 @@ REASONS = (
     "target_lost_land",
     "frame_timeout_hold",
     "link_lost_land",
+    "odometry_lost_hold",
+    "odometry_lost_land",
 )
 FLY, HOLD_ACTION, LAND = "fly", "hold", "land"
 
@@ -116,7 +122,8 @@ class SafetyConfig:
 class Setpoint(NamedTuple):
     """A supervised setpoint: position ``p`` and yaw ``psi`` in ``frame`` ("map"; "body": relative
     to the pose at capture), the target estimate the barrier keeps away from, the obstacle points
-    (N, 2) in the same frame, the camera's half field of view (rad), and ``action`` (fly / land)."""
+    (N, 2) in the same frame, the camera's half field of view (rad), and ``action`` (fly / land;
+    hold for a frame without a pose in the map frame)."""
 
     t: float
     frame: str
@@ -220,6 +227,9 @@ class Supervisor:
         self.target: tuple[float, float] | None = None
         self.landing: str | None = None  # the reason of the landing, once decided
         self.holding = False
+        self.pose_lost_t: float | None = None  # map frame: when the pose went missing
+        self.pose_lost_noted = False  # its hold counted (once an episode)
+        self.last_pose: tuple[float, float, float] | None = None  # map frame: the last one given
         self.active: set[str] = set()  # reasons acting at the last call (for onset logging)
         self.body_pose = [0.0, 0.0, 0.0]  # body frame: dead-reckoned since the last fresh setpoint
         self.last_tick: tuple[float, VelocityCommand] | None = None
@@ -265,8 +275,14 @@ class Supervisor:
         body = self.frame == "body"
         if body:
             p_d, psi_d = (0.0, 0.0), 0.0
+        elif pose is None:  # odometry lost: this frame's command cannot be placed
+            if self.pose_lost_t is None:
+                self.pose_lost_t = t
+            return self._pose_lost_setpoint(t)
         else:
+            self.pose_lost_t, self.pose_lost_noted = None, False
             p_d, psi_d = (float(pose[0]), float(pose[1])), float(pose[2])
+            self.last_pose = (*p_d, psi_d)
             if self.start is None:
                 self.start = p_d
         seen = command.target is not None and command.mode != SEARCH
@@ -324,6 +340,12 @@ class Supervisor:
         self.setpoint = Setpoint(t, self.frame, p_c, psi_c, FLY, self.target, obstacles, half_fov, done)
         return self.setpoint
 
+    def _pose_lost_setpoint(self, t: float) -> Setpoint:
+        """What a frame without a pose (map frame) returns: a hold at the last known pose (the
+        start of the map before any), the setpoint to fly once the pose is back left as it was."""
+        x, y, psi = self.last_pose or (0.0, 0.0, 0.0)
+        return Setpoint(t, self.frame, (x, y), psi, HOLD_ACTION, reasons=("odometry_lost_hold",))
+
     def _remember(self, t: float, p_d, psi_d: float, points: np.ndarray, fov: float | None) -> np.ndarray:
         """The map-frame obstacle points of this frame plus the remembered ones it does not see."""
         old, ages = self.memory
@@ -352,6 +374,19 @@ class Supervisor:
         else:
             vx, vy = cmd.vx, cmd.vy
         self.body_pose = [x + vx * dt, y + vy * dt, wrap_angle(psi + cmd.yaw_rate * dt)]
+
+    def _odometry_lost(self, t: float) -> Tick:
+        """Map frame, no pose: hold (counted once an episode); land after ``link_land_s``."""
+        if self.pose_lost_t is None:
+            self.pose_lost_t = t
+        if not self.pose_lost_noted:
+            self.pose_lost_noted = True
+            return self._stop(t, HOLD_ACTION, "odometry_lost_hold", "no odometry (map-frame pose): holding")
+        lost = t - self.pose_lost_t
+        if lost >= self.config.link_land_s:
+            self.landing = "odometry_lost_land"
+            return self._stop(t, LAND, "odometry_lost_land", f"no odometry for {lost:.1f} s: landing")
+        return self._stop(t, HOLD_ACTION, "", "")
 
     def _stop(self, t: float, action: str, reason: str, text: str) -> Tick:
         self._note(t, [reason] if reason else [], {reason: text}, "tick")
@@ -391,6 +426,10 @@ class Supervisor:
             self._dead_reckon(t)
         if self.landing is not None:
             return self._stop(t, LAND, "", "")
+        if not body:
+            if pose is None:
+                return self._odometry_lost(t)
+            self.pose_lost_t, self.pose_lost_noted = None, False
         sp = self.setpoint
         if sp is None or self.last_frame_t is None:
             return self._stop(t, HOLD_ACTION, "", "")
