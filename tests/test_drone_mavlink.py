@@ -289,3 +289,42 @@ def test_mode_tables():
     assert custom_mode("px4", "OFFBOARD") == 6 << 16 and mode_name("px4", PX4_LOITER) == "AUTO.LOITER"
     assert parse_mavlink_url("mavlink:/dev/ttyUSB0,921600") == ("/dev/ttyUSB0", 921600)
     assert parse_mavlink_url("mavlink:udpin:0.0.0.0:14550") == ("udpin:0.0.0.0:14550", 0)
+
+
+@pytest.mark.parametrize("fake", [{"armed": True, "mode": GUIDED, "altitude": 1.5}], indirect=True)
+def test_the_ground_station_holds_then_lands_a_vehicle_that_lost_its_odometry(fake):
+    """The ground station's flight (supervisor + this adapter) over the wire: the vehicle's
+    odometry stops mid-flight; once the adapter calls it stale (odometry_timeout_s) the setpoints
+    are zero velocity, and after link_land_s the vehicle gets MAV_CMD_NAV_LAND."""
+    from depthnet.follow.controller import Command
+    from depthnet.follow.safety import SafetyConfig
+    from depthnet.station.flight import Flight
+
+    flight = Flight(adapter(fake), SafetyConfig(link_land_s=1.5))
+    assert flight.connect(5.0) == "map"
+    lost_at = None
+    try:
+        end = time.monotonic() + 12.0
+        while time.monotonic() < end and not flight.landed:
+            now = time.monotonic()
+            cmd = Command(t=now, mode="TRACK", psi_c=math.pi / 2, p_c=(1.0, 0.0))  # 1 m East
+            flight.on_frame(cmd, flight.pose(), None, 100.0, 0.0)
+            if flight.thread is None:
+                flight.start()
+                started = now
+            if lost_at is None and now - started > 1.0:
+                fake.odometry, lost_at = False, now  # LOCAL_POSITION_NED and ATTITUDE stop
+            time.sleep(0.1)
+        assert flight.landed
+        lands = fake.commands(ML.MAV_CMD_NAV_LAND)
+        t_land = next(t for t, m in fake.messages("COMMAND_LONG") if m is lands[0])
+        stale = lost_at + flight.adapter.odometry_timeout_s
+        assert t_land - stale == pytest.approx(1.5, abs=0.4)
+        flown = [m for t, m in setpoints(fake, started + 0.3) if t < lost_at]
+        assert flown and all(m.type_mask == 0x5C7 and m.vy > 0.1 for m in flown)  # East, NED y
+        held = [m for t, m in setpoints(fake, stale + 0.2) if t < t_land]
+        assert len(held) >= 15 and all((m.vx, m.vy, m.vz, m.yaw_rate) == (0, 0, 0, 0) for m in held)
+        counts = flight.stats()["interventions"]
+        assert counts["odometry_lost_hold"] == 1 and counts["odometry_lost_land"] == 1
+    finally:
+        flight.finish("end")
