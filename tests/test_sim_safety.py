@@ -1,5 +1,5 @@
 """The simulator flies controller -> safety supervisor -> simulated adapter: the safety scenarios
-(configs/sim/{approach,blackout,stall,obstacle}.yaml) at 60x80 with fixed timing."""
+(configs/sim/{approach,blackout,stall,odometry,obstacle}.yaml) at 60x80 with fixed timing."""
 
 from __future__ import annotations
 
@@ -58,6 +58,24 @@ def test_blackout_searches_then_lands_lost_land_s_later(tmp_path):
     z = [r["z"] for r in trace if r["t"] >= land]
     assert z[0] > 0.8 and z[-1] == 0.0 and all(a >= b for a, b in zip(z, z[1:]))  # a descent
     assert trace[-1]["landed"]
+
+
+def test_a_lost_odometry_holds_flies_on_when_it_is_back_then_lands(tmp_path):
+    summary, trace = simulate(tmp_path, "sim=odometry")
+    assert summary["interventions"]["odometry_lost_hold"] == 2
+    assert summary["interventions"]["odometry_lost_land"] == 1 and summary["landed"] is True
+    lost = [r["t"] for r in trace if r["odometry_lost"]]
+    assert lost[0] == pytest.approx(10.0) and len(lost) == 15 + 80
+    assert max(r["speed_m_s"] for r in trace if 9.0 <= r["t"] < 10.0) > 0.1  # following the walker
+    held = [r for r in trace if 10.0 <= r["t"] < 11.5]
+    assert {r["action"] for r in held} == {"hold"} and held[0]["interventions"] == {"odometry_lost_hold": 1}
+    assert all(r["speed_m_s"] < 0.02 for r in held if r["t"] >= 11.0)  # stopped within 1 s
+    back = [r for r in trace if 11.5 <= r["t"] < 14.0]
+    assert {r["action"] for r in back} == {"fly"} and max(r["speed_m_s"] for r in back) > 0.1
+    land = next(r["t"] for r in trace if r["landing"])
+    assert land == pytest.approx(19.0, abs=0.11)  # link_land_s into the second gap
+    assert all(r["z"] == pytest.approx(1.0) for r in trace if r["t"] < 18.9)
+    assert trace[-1]["z"] < 1.0
 
 
 def test_stall_holds_then_lands(tmp_path):

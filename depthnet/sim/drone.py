@@ -31,7 +31,7 @@ oscillation of its flight experiment [Part 2 §3]:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -54,12 +54,28 @@ class DroneConfig:
     max_yaw_rate_deg: float = 90.0  # deg/s
     wall_margin: float = 0.3  # m
     descent_speed: float = 0.5  # m/s when landing
+    # intervals [t0, t1) s in which the odometry gives no pose (an EKF that lost its position):
+    # the ground-station logic gets None for the pose (map frame), the drone flies on physically
+    odometry_gaps: list[tuple[float, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.start = tuple(float(v) for v in self.start)
+        try:
+            gaps = [(float(a), float(b)) for a, b in self.odometry_gaps]
+        except (TypeError, ValueError):
+            gaps = None
+        if gaps is None or any(not a < b for a, b in gaps):
+            raise ValueError(
+                f"drone.odometry_gaps: a list of [t0, t1] with t0 < t1 (s), got {self.odometry_gaps!r}"
+            )
+        self.odometry_gaps = gaps
         for name in ("tau_pos_s", "tau_yaw_s", "max_speed", "max_yaw_rate_deg", "height", "descent_speed"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"drone.{name} must be positive, got {getattr(self, name)}")
+
+    def odometry_lost(self, t: float) -> bool:
+        """Whether ``t`` lies in one of ``odometry_gaps``."""
+        return any(a <= t < b for a, b in self.odometry_gaps)
 
 
 @dataclass

@@ -285,6 +285,7 @@ class Simulation:
         self.t, self.k = 0.0, 0
         self.next_tick = 0.0
         self.cmd = None  # the controller's last command
+        self.frame_action: str | None = None  # the supervised action of the last frame
         self.blocks = [(sorted(b["x"]), sorted(b["y"])) for b in cfg.room.furniture]
 
     def view(self) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
@@ -343,7 +344,7 @@ class Simulation:
         t, wind, total = t0, np.zeros(2), 0.0
         while t < t1 - 1e-12:
             if self.next_tick <= t + 1e-9:
-                tick = self.supervisor.velocity(t, self.drone.pose)
+                tick = self.supervisor.velocity(t, self.odometry(t))
                 if tick.action == LAND:
                     if not self.drone.landing:
                         self.adapter.land()
@@ -356,23 +357,28 @@ class Simulation:
             t = end
         return wind / max(total, 1e-12)
 
+    def odometry(self, t: float) -> tuple[float, float, float] | None:
+        """The pose the ground-station logic gets at ``t``: the drone's, None in one of
+        ``drone.odometry_gaps``."""
+        return None if self.cfg.drone.odometry_lost(t) else self.drone.pose
+
     def control(self, t: float, frame: np.ndarray, true_depth: np.ndarray, meta: dict[str, Any], truth):
         """Steps 2-6 of one frame: (command, `Seen`, hidden, dropped, timings)."""
         cfg = self.cfg
-        x, y, yaw = self.drone.pose
+        pose = self.odometry(t)
         t0 = time.perf_counter()
         dets, who, _ = self.people.boxes(meta, frame, self.detector, cfg.detection.min_box_px)
         hidden = cfg.detection.hidden(t)
         dropped = bool(self.drop_rng.random() < cfg.detection.drop_prob) and bool(dets) and not hidden
         seen, who = ([], []) if hidden or dropped else (dets, who)
-        seen = self.people.track(seen, yaw, meta, frame)
+        seen = self.people.track(seen, None if pose is None else pose[2], meta, frame)
         t1 = time.perf_counter()
         depth = self.depth(frame, true_depth)
         t2 = time.perf_counter()
         fx = float(meta["fx"])
         measured = self.measure(depth, seen, fx)
         index = [i for i, m in enumerate(measured) if m.bearing is not None]
-        cmd = self.controller.step(t, (x, y, yaw), [measured[i] for i in index])
+        cmd = self.controller.step(t, pose, [measured[i] for i in index])
         points = obstacle_points(
             depth,
             fx,
@@ -381,8 +387,10 @@ class Simulation:
             band=cfg.safety.obstacle_band,
         )
         if self.supervisor.frame == "map":
-            points = to_map(points, (x, y, yaw))
-        self.supervisor.supervise(t, cmd, (x, y, yaw), points, half_fov(depth.shape[1], fx))
+            points = None if pose is None else to_map(points, pose)
+        self.frame_action = self.supervisor.supervise(
+            t, cmd, pose, points, half_fov(depth.shape[1], fx)
+        ).action
         t3 = time.perf_counter()
         target = None if cmd.target is None else index[cmd.target]
         seen_step = Seen(dets, who, seen, measured, depth, target)
@@ -442,6 +450,7 @@ class Simulation:
             "hidden": hidden,
             "dropped": dropped,
             "stalled": stalled,
+            "odometry_lost": cfg.drone.odometry_lost(t),
             "box": None if not fresh or cmd.box is None else [_r(v, 2) for v in cmd.box],
             "truth_box": truth,
             "estimate_m": _r(cmd.d_xy) if fresh else None,
@@ -458,7 +467,7 @@ class Simulation:
             "sp_x": _r(sp.p[0]) if sp is not None else None,
             "sp_y": _r(sp.p[1]) if sp is not None else None,
             "sp_psi_deg": _r(math.degrees(sp.psi), 3) if sp is not None else None,
-            "action": sp.action if sp is not None else None,
+            "action": self.frame_action,
             "interventions": acted,
             "landing": self.drone.landing,
             "landed": self.drone.landed,

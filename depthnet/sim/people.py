@@ -192,12 +192,15 @@ class People:
             who.append(-1)
         return dets, who, vis
 
-    def track(self, dets: list[Detection], yaw: float, meta: dict[str, Any], frame: np.ndarray) -> list:
+    def track(
+        self, dets: list[Detection], yaw: float | None, meta: dict[str, Any], frame: np.ndarray
+    ) -> list:
         """The tracker's ids on the boxes (unchanged without a tracker); the camera's yaw change
-        since the last step compensates the predictions."""
+        since the last step compensates the predictions (no yaw known: none)."""
         if self.tracker is None:
             return dets
-        change = None if self.last_yaw is None else math.remainder(yaw - self.last_yaw, 2 * math.pi)
+        known = yaw is not None and self.last_yaw is not None
+        change = math.remainder(yaw - self.last_yaw, 2 * math.pi) if known else None
         self.last_yaw = yaw
         return self.tracker.update(
             dets, camera_yaw_change=change, focal=float(meta["fx"]), cx=float(meta["cx"]), image=frame
