@@ -6,7 +6,8 @@ answers SET_MESSAGE_INTERVAL and publishes LOCAL_POSITION_NED / ATTITUDE / SYS_S
 EXTENDED_SYS_STATE at the requested rates (odometry only after ``odometry_after_s``, like an EKF
 waiting for its origin), refuses to arm ``arm_refusals`` times with a STATUSTEXT reason, switches
 modes, takes off, lands and disarms, and integrates the velocity setpoints it gets while armed in
-its follow mode (GUIDED 4 / OFFBOARD) as a point mass that follows them at once.
+its follow mode (GUIDED 4 / OFFBOARD) as a point mass that follows them at once. ``silent``
+True is a radio link down: nothing is received or sent until it is False again.
 """
 
 from __future__ import annotations
@@ -72,6 +73,7 @@ class FakeAutopilot:
         self.received: list[tuple[float, object]] = []  # (monotonic time, pymavlink message)
         self.rates: dict[int, float] = {}  # message id -> Hz, as requested
         self.first_heartbeat_at: float | None = None
+        self.silent = False  # True: the radio link is down, nothing is received or sent
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -147,6 +149,8 @@ class FakeAutopilot:
         if not self.armed:
             self.vel, self.yaw_rate = [0.0, 0.0, 0.0], 0.0
             return
+        if self.custom_mode in (LAND, PX4_LAND):  # LAND, by command or by mode: down at 0.5 m/s
+            self.vel, self.yaw_rate = [0.0, 0.0, 0.5], 0.0
         for i in range(3):
             self.pos[i] += self.vel[i] * dt
         self.yaw = math.remainder(self.yaw + self.yaw_rate * dt, 2 * math.pi)
@@ -184,14 +188,16 @@ class FakeAutopilot:
             now = time.monotonic()
             try:
                 while (msg := self.conn.recv_match(blocking=False)) is not None:
-                    if msg.get_type() == "BAD_DATA":
+                    if msg.get_type() == "BAD_DATA" or self.silent:
                         continue
                     with self.lock:
                         self.received.append((now, msg))
                     self._handle(msg)
                 self._step(now - last)
                 last = now
-                if now >= next_hb:
+                if self.silent:
+                    next_hb, due = now + 1.0, {}
+                elif now >= next_hb:
                     base = ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
                         ML.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
                     )
@@ -201,7 +207,7 @@ class FakeAutopilot:
                     self.first_heartbeat_at = self.first_heartbeat_at or now
                     next_hb += 1.0
                 for msg_id, hz in list(self.rates.items()):
-                    if hz > 0 and now >= due.get(msg_id, 0.0):
+                    if hz > 0 and now >= due.get(msg_id, 0.0) and not self.silent:
                         self._publish(msg_id, now)
                         due[msg_id] = now + 1.0 / hz
             except (OSError, ConnectionError):  # the peer went away (tcp) or is not there yet (udp)

@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("pymavlink")
 
-from fake_autopilot import BRAKE, GUIDED, PX4_LOITER, PX4_OFFBOARD, FakeAutopilot, free_port  # noqa: E402
+from fake_autopilot import BRAKE, GUIDED, LAND, PX4_LOITER, PX4_OFFBOARD, FakeAutopilot, free_port  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from depthnet.drone import DroneError, open_drone  # noqa: E402
@@ -328,3 +328,50 @@ def test_the_ground_station_holds_then_lands_a_vehicle_that_lost_its_odometry(fa
         assert counts["odometry_lost_hold"] == 1 and counts["odometry_lost_land"] == 1
     finally:
         flight.finish("end")
+
+
+@pytest.mark.parametrize("fake", [{"armed": True, "mode": GUIDED, "altitude": 1.5}], indirect=True)
+def test_a_radio_link_lost_for_longer_than_link_land_s_lands_the_vehicle_when_it_is_back(fake, caplog):
+    """The radio link down for 8 s in the map frame (no heartbeat, no odometry): the ground
+    station logs the loss, its supervisor holds and then lands; the landing that could not arrive
+    goes out again until the vehicle, reachable again, takes it and lands until disarmed."""
+    from depthnet.follow.controller import Command
+    from depthnet.follow.safety import SafetyConfig
+    from depthnet.station.flight import Flight
+
+    flight = Flight(adapter(fake), SafetyConfig(link_land_s=2.0))
+    assert flight.connect(5.0) == "map"
+    down = up = None
+    with caplog.at_level("ERROR", logger="depthnet.station.flight"):
+        try:
+            end = time.monotonic() + 40.0
+            while time.monotonic() < end and not flight.landed:
+                now = time.monotonic()
+                cmd = Command(t=now, mode="TRACK", psi_c=math.pi / 2, p_c=(1.0, 0.0))
+                flight.on_frame(cmd, flight.pose(), None, 100.0, 0.0)
+                if flight.thread is None:
+                    flight.start()
+                    started = now
+                if down is None and now - started > 1.0:
+                    fake.silent, down = True, now
+                if up is None and down is not None and now - down > 8.0:
+                    fake.silent, up = False, now
+                time.sleep(0.1)
+            assert flight.landed and not fake.armed
+        finally:
+            flight.finish("end")
+    # the landing, by MAV_CMD_NAV_LAND or by the LAND mode (its fallback), arrived after the link
+    landing = [t for t, m in fake.messages("COMMAND_LONG") if m.command == ML.MAV_CMD_NAV_LAND]
+    landing += [t for t, m in fake.messages("SET_MODE") if m.custom_mode == LAND]
+    landing += [
+        t
+        for t, m in fake.messages("COMMAND_LONG")
+        if m.command == ML.MAV_CMD_DO_SET_MODE and m.param2 == LAND
+    ]
+    assert landing and min(landing) >= up and fake.pos[2] == 0.0
+    assert not [m for t, m in fake.received if down + 0.05 < t < up]  # nothing got through meanwhile
+    lines = flight.adapter.lines
+    assert any("link lost: no HEARTBEAT" in m for m in lines) and any("link back after" in m for m in lines)
+    assert any("mode GUIDED -> LAND" in m for m in lines)
+    stats = flight.stats()
+    assert stats["adapter"]["link_losses"] == 1 and stats["interventions"]["odometry_lost_land"] == 1

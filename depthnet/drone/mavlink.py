@@ -36,6 +36,11 @@ a timeout names them), then MAV_CMD_NAV_TAKEOFF; on PX4 it climbs in OFFBOARD on
 setpoints (within ``max_speed``). `land` sends MAV_CMD_NAV_LAND (the LAND mode if refused), stops
 streaming and waits until the vehicle disarms; `hover` switches to BRAKE (ArduCopter) or
 AUTO.LOITER (PX4) and stops streaming.
+
+The link is watched: no HEARTBEAT for ``link_timeout_s`` is logged as the link lost (counted in
+``link_losses``; nothing sent arrives, so the vehicle's own failsafes act) and its return with
+the time it was gone; a mode the vehicle reports changing (a pilot's switch, a failsafe) is logged
+with the old and the new mode.
 """
 
 from __future__ import annotations
@@ -130,6 +135,8 @@ class MavlinkDrone(DroneAdapter):
         self._texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=50)
         self._armed = False
         self._mode = None
+        self._link_down_at: float | None = None  # when the link was found lost (None: up)
+        self.link_losses = 0
         self._alt_ref: float | None = None  # NED z the altitude hold holds
         self._hold_pose: tuple[float, float, float, float] | None = None  # NED x, y, z, yaw
         # stats
@@ -288,8 +295,11 @@ class MavlinkDrone(DroneAdapter):
         with self._cond:
             self._msgs["HEARTBEAT"] = (now, hb)
             self._armed = bool(hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
-            self._mode = mode_name(self.autopilot, hb.custom_mode)
+            old, self._mode = self._mode, mode_name(self.autopilot, hb.custom_mode)
+            new = self._mode
             self._cond.notify_all()
+        if old is not None and old != new:
+            self.log(f"{self.url}: the vehicle's mode {old} -> {new}")
 
     def _stream(self) -> None:
         from pymavlink import mavutil
@@ -315,8 +325,25 @@ class MavlinkDrone(DroneAdapter):
             if now >= next_req:
                 self._request_intervals(now, only_missing=True)
                 next_req = now + 2.0
+            self._watch_link(now)
             wake = min(next_hb, next_req, next_sp if self._streaming else now + period)
             self._stop.wait(max(0.0, wake - time.monotonic()))
+
+    def _watch_link(self, now: float) -> None:
+        with self._cond:
+            hb = self._msgs.get("HEARTBEAT")
+        alive = hb is not None and now - hb[0] <= self.link_timeout_s
+        if not alive and self._link_down_at is None:
+            self._link_down_at = now
+            self.link_losses += 1
+            self.log(
+                f"{self.url}: link lost: no HEARTBEAT for {self.link_timeout_s:g} s; nothing sent "
+                "arrives, the vehicle's own failsafes act"
+            )
+        elif alive and self._link_down_at is not None:
+            gone = now - self._link_down_at + self.link_timeout_s
+            self._link_down_at = None
+            self.log(f"{self.url}: link back after about {gone:.1f} s")
 
     def _pause_streaming(self) -> None:
         self._streaming = False
@@ -582,6 +609,7 @@ class MavlinkDrone(DroneAdapter):
             "takeoff_max_speed_m_s": self.takeoff_max_speed,
             **{k: v for k, v in self.timings.items() if not k.startswith("_")},
             "heartbeats_sent": self.heartbeats_sent,
+            "link_losses": self.link_losses,
             "map_without_odometry": self.map_without_odometry,
             "autopilot": self.autopilot,
         }

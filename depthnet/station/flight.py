@@ -15,8 +15,8 @@ streaming adapters hold by themselves after ``command_timeout_s`` (`depthnet.dro
 `finish` runs the on-exit action (``--on-exit land|hover``) whatever ended the run: the source's
 end, Ctrl-C, SIGTERM (the command line turns it into KeyboardInterrupt) or an exception in the
 loop; it is idempotent. Its counters (`stats`) go into the summary: ``interventions``, ``landed``,
-``setpoints_sent``, ``setpoint_failures``, ``max_speed_m_s`` (the fastest the drone moved: the telemetry's velocity, else
-the fastest setpoint sent) and ``adapter`` (the adapter's own `stats`: for MAVLink the setpoint rate
+``setpoints_sent``, ``setpoint_failures``, ``max_speed_m_s`` (the fastest the drone moved: the
+telemetry's velocity, else the fastest setpoint sent) and ``adapter`` (the adapter's own `stats`: for MAVLink the setpoint rate
 and largest gap on the wire, the vehicle's reported speeds and the link / arm / take-off timings).
 """
 
