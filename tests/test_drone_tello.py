@@ -156,6 +156,23 @@ def test_a_ground_station_that_stops_sending_gets_rc_zero(tello):
         drone.close()
 
 
+def test_a_lost_state_stream_is_the_link_lost_logged_and_counted(tello):
+    lines: list[str] = []
+    drone = open_drone(tello.url, link_timeout_s=1.0, log=lines.append)
+    drone.connect(3.0)
+    try:
+        assert drone.telemetry().link_alive
+        tello.send_state = False  # the Tello out of range: no state packets
+        time.sleep(1.5)
+        assert not drone.telemetry().link_alive and any("link lost: no state packet" in t for t in lines)
+        tello.send_state = True
+        time.sleep(0.5)
+        assert drone.telemetry().link_alive and any("link back after" in t for t in lines)
+        assert drone.stats()["link_losses"] == 1
+    finally:
+        drone.close()
+
+
 def test_takeoff_climbs_on_rc_within_max_speed(tello):
     drone = open_drone(tello.url, max_speed=0.5)
     drone.connect(3.0)

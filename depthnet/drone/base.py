@@ -64,6 +64,37 @@ def clamp_command(cmd: VelocityCommand, max_speed: float, max_yaw_rate: float) -
     return VelocityCommand(vx, vy, vz, wz, cmd.frame, cmd.hold)
 
 
+class LinkWatch:
+    """Logs a link going down (nothing heard for ``timeout_s``) and coming back, with the time it
+    was gone, and counts the losses (``losses``). Safe to call from several threads."""
+
+    def __init__(self, url: str, timeout_s: float, what: str, log: Callable[[str], None]) -> None:
+        self.url, self.timeout_s, self.what, self.log = url, float(timeout_s), what, log
+        self.down_at: float | None = None  # when the link was found lost (None: up)
+        self.losses = 0
+        self._lock = threading.Lock()
+
+    def update(self, now: float, heard_at: float | None) -> bool:
+        """Whether the link is up at ``now``, the last message heard at ``heard_at`` (None: none)."""
+        alive = heard_at is not None and now - heard_at <= self.timeout_s
+        with self._lock:
+            went = not alive and self.down_at is None and heard_at is not None
+            back = alive and self.down_at is not None
+            gone = now - self.down_at + self.timeout_s if back else 0.0
+            if went:
+                self.down_at, self.losses = now, self.losses + 1
+            elif back:
+                self.down_at = None
+        if went:
+            self.log(
+                f"{self.url}: link lost: no {self.what} for {self.timeout_s:g} s; nothing sent "
+                "arrives, the vehicle's own failsafes act"
+            )
+        elif back:
+            self.log(f"{self.url}: link back after about {gone:.1f} s")
+        return alive
+
+
 class DroneAdapter(ABC):
     """One vehicle behind a URL (module docstring). Subclasses set ``scheme``.
 

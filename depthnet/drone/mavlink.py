@@ -37,10 +37,8 @@ setpoints (within ``max_speed``). `land` sends MAV_CMD_NAV_LAND (the LAND mode i
 streaming and waits until the vehicle disarms; `hover` switches to BRAKE (ArduCopter) or
 AUTO.LOITER (PX4) and stops streaming.
 
-The link is watched: no HEARTBEAT for ``link_timeout_s`` is logged as the link lost (counted in
-``link_losses``; nothing sent arrives, so the vehicle's own failsafes act) and its return with
-the time it was gone; a mode the vehicle reports changing (a pilot's switch, a failsafe) is logged
-with the old and the new mode.
+No HEARTBEAT for ``link_timeout_s`` is logged as the link lost (`depthnet.drone.base.LinkWatch`,
+counted in ``link_losses``), as are its return and every mode change the vehicle reports.
 """
 
 from __future__ import annotations
@@ -52,7 +50,7 @@ import threading
 import time
 from typing import Any
 
-from depthnet.drone.base import DroneAdapter, DroneError, register
+from depthnet.drone.base import DroneAdapter, DroneError, LinkWatch, register
 from depthnet.drone.mavlink_modes import (
     AUTOPILOT_ARDUPILOT,
     AUTOPILOT_PX4,
@@ -76,18 +74,10 @@ from depthnet.follow.frames import (
 from depthnet.follow.types import Telemetry, VelocityCommand
 
 # MAVLink numbers used here (common.xml); pymavlink is imported in connect only
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_BODY_OFFSET_NED = 9
-CMD_SET_MESSAGE_INTERVAL = 511
-CMD_ARM_DISARM = 400
-CMD_DO_SET_MODE = 176
-CMD_NAV_TAKEOFF = 22
-CMD_NAV_LAND = 21
-CMD_DO_CHANGE_SPEED = 178
-MAV_RESULT_ACCEPTED = 0
+MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, MAV_MODE_FLAG_SAFETY_ARMED = 6, 8, 128
+MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_OFFSET_NED, MAV_RESULT_ACCEPTED = 1, 9, 0
+CMD_SET_MESSAGE_INTERVAL, CMD_ARM_DISARM, CMD_DO_SET_MODE = 511, 400, 176
+CMD_NAV_TAKEOFF, CMD_NAV_LAND, CMD_DO_CHANGE_SPEED = 22, 21, 178
 MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_SYS_STATUS, MSG_EXTENDED_SYS_STATE = 30, 32, 1, 245
 LANDED_IN_AIR = (2, 3, 4)  # MAV_LANDED_STATE IN_AIR, TAKEOFF, LANDING
 
@@ -135,8 +125,7 @@ class MavlinkDrone(DroneAdapter):
         self._texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=50)
         self._armed = False
         self._mode = None
-        self._link_down_at: float | None = None  # when the link was found lost (None: up)
-        self.link_losses = 0
+        self.link = LinkWatch(url, self.link_timeout_s, "HEARTBEAT", self.log)
         self._alt_ref: float | None = None  # NED z the altitude hold holds
         self._hold_pose: tuple[float, float, float, float] | None = None  # NED x, y, z, yaw
         # stats
@@ -325,25 +314,10 @@ class MavlinkDrone(DroneAdapter):
             if now >= next_req:
                 self._request_intervals(now, only_missing=True)
                 next_req = now + 2.0
-            self._watch_link(now)
+            with self._cond:
+                self.link.update(now, self._msgs.get("HEARTBEAT", (None,))[0])
             wake = min(next_hb, next_req, next_sp if self._streaming else now + period)
             self._stop.wait(max(0.0, wake - time.monotonic()))
-
-    def _watch_link(self, now: float) -> None:
-        with self._cond:
-            hb = self._msgs.get("HEARTBEAT")
-        alive = hb is not None and now - hb[0] <= self.link_timeout_s
-        if not alive and self._link_down_at is None:
-            self._link_down_at = now
-            self.link_losses += 1
-            self.log(
-                f"{self.url}: link lost: no HEARTBEAT for {self.link_timeout_s:g} s; nothing sent "
-                "arrives, the vehicle's own failsafes act"
-            )
-        elif alive and self._link_down_at is not None:
-            gone = now - self._link_down_at + self.link_timeout_s
-            self._link_down_at = None
-            self.log(f"{self.url}: link back after about {gone:.1f} s")
 
     def _pause_streaming(self) -> None:
         self._streaming = False
@@ -609,7 +583,7 @@ class MavlinkDrone(DroneAdapter):
             "takeoff_max_speed_m_s": self.takeoff_max_speed,
             **{k: v for k, v in self.timings.items() if not k.startswith("_")},
             "heartbeats_sent": self.heartbeats_sent,
-            "link_losses": self.link_losses,
+            "link_losses": self.link.losses,
             "map_without_odometry": self.map_without_odometry,
             "autopilot": self.autopilot,
         }

@@ -38,7 +38,7 @@ import time
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
-from depthnet.drone.base import DroneAdapter, DroneError, register
+from depthnet.drone.base import DroneAdapter, DroneError, LinkWatch, register
 from depthnet.follow.types import Telemetry, VelocityCommand
 
 DEFAULT_HOST, DEFAULT_PORT, DEFAULT_STATE_PORT, DEFAULT_VIDEO_PORT = "192.168.10.1", 8889, 8890, 11111
@@ -141,6 +141,7 @@ class TelloDrone(DroneAdapter):
         self.conf = parse_tello_url(url)
         self.address = (self.conf["host"], self.conf["port"])
         self.keepalive_s, self.link_timeout_s = float(keepalive_s), float(link_timeout_s)
+        self.link = LinkWatch(url, self.link_timeout_s, "state packet", self.log)
         self.sock: socket.socket | None = None
         self.state_sock: socket.socket | None = None
         self._replies: list[tuple[float, str]] = []
@@ -315,7 +316,7 @@ class TelloDrone(DroneAdapter):
         now = time.monotonic()
         with self._cond:
             state, t = dict(self.state), self._state_t
-        alive = t is not None and now - t <= self.link_timeout_s
+        alive = self.link.update(now, t)
         return Telemetry(
             t=t or now,
             link_alive=alive,
@@ -326,6 +327,7 @@ class TelloDrone(DroneAdapter):
     def stats(self) -> dict[str, Any]:
         return {
             "setpoints_sent": self.rc_sent,
+            "link_losses": self.link.losses,
             "stale_holds": self.stale_holds,
             "keepalives": self.keepalives,
             "largest_gap_s": self.largest_gap_s,
