@@ -78,6 +78,15 @@ def test_a_lost_odometry_holds_flies_on_when_it_is_back_then_lands(tmp_path):
     assert trace[-1]["z"] < 1.0
 
 
+def test_no_pose_from_the_start_holds_until_it_comes(tmp_path):
+    over = ["sim.drone.odometry_gaps=[[0.0,2.0]]", "sim.duration_s=4.0"]
+    summary, trace = simulate(tmp_path, "sim=odometry", *over)
+    assert "NaN" not in (tmp_path / "trace.jsonl").read_text()  # no setpoint yet: null, not NaN
+    assert trace[0]["x_c"] is None and {r["action"] for r in trace if r["t"] < 2.0} == {"hold"}
+    assert all(r["speed_m_s"] == 0.0 for r in trace if r["t"] < 2.0) and not summary["landed"]
+    assert summary["interventions"]["odometry_lost_hold"] == 1 and trace[-1]["action"] == "fly"
+
+
 def test_stall_holds_then_lands(tmp_path):
     summary, trace = simulate(tmp_path, "sim=stall")
     assert summary["interventions"]["frame_timeout_hold"] == 1

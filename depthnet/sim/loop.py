@@ -245,7 +245,7 @@ def floor_range(depth: np.ndarray, meta: dict[str, Any]) -> np.ndarray:
 
 
 def _r(v: float | None, digits: int = 4) -> float | None:
-    return None if v is None else round(float(v), digits)
+    return None if v is None or not math.isfinite(v) else round(float(v), digits)
 
 
 # ----------------------------------------------------------------------------- the loop
