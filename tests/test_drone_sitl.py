@@ -12,7 +12,8 @@ on exit lands until the vehicle disarms. Checked from the run's log (the adapter
 and summary: the speed the vehicle reports (LOCAL_POSITION_NED) after the take-off never exceeds
 max_speed + 0.1 m/s, the setpoint rate and its largest gap, the disarm.
 `test_flies_arducopter_sitl`: the adapter alone (tests/sitl_flight.py) asking for 1 m/s: its own
-clamp holds it to max_speed.
+clamp holds it to max_speed. `test_a_frozen_link_holds_then_lands_arducopter_sitl`: SITL stopped
+(SIGSTOP) for 8 s in mid-flight: the ground station's hold, its landing, the vehicle's disarm.
 """
 
 from __future__ import annotations
@@ -76,8 +77,8 @@ def fly(
 
 
 @pytest.fixture(scope="module")
-def sitl_url(tmp_path_factory):
-    """One ArduCopter SITL for the module's flights: its MAVLink URL."""
+def sitl(tmp_path_factory):
+    """One ArduCopter SITL for the module's flights: (its MAVLink URL, its process)."""
     binary = Path(SITL)
     n = free_instance()
     cwd = tmp_path_factory.mktemp("sitl")
@@ -88,10 +89,16 @@ def sitl_url(tmp_path_factory):
     )  # fmt: skip
     time.sleep(1.0)
     try:
-        yield f"mavlink:tcp:127.0.0.1:{5760 + 10 * n}"
+        yield f"mavlink:tcp:127.0.0.1:{5760 + 10 * n}", sitl
     finally:
+        sitl.send_signal(signal.SIGCONT)  # a test that froze it
         sitl.terminate()
         sitl.wait(10)
+
+
+@pytest.fixture(scope="module")
+def sitl_url(sitl):
+    return sitl[0]
 
 
 STILL = (64, 96)  # the still frame: grey level 125, i.e. 4.9 m in the depth code's decoder
@@ -118,10 +125,17 @@ def station_inputs(tmp_path: Path, frames: int) -> tuple[Path, Path, Path]:
 
 
 def ground_station(
-    url: str, tmp_path: Path, name: str, frames: int, term_after_flying_s: float | None = None
+    url: str,
+    tmp_path: Path,
+    name: str,
+    frames: int,
+    term_after_flying_s: float | None = None,
+    *extra: str,
+    after_takeoff=None,
 ) -> tuple[int, dict, dict, str, float | None]:
     """One ``depthnet ground-station --takeoff`` run: (exit status, summary, the adapter's stats
-    from its closing log line, the log, seconds from the SIGTERM to the exit)."""
+    from its closing log line, the log, seconds from the SIGTERM to the exit). ``extra``: more
+    options; ``after_takeoff(log_path)``: called once the take-off is done."""
     (tmp_path / name).mkdir()
     model, folder, boxes = station_inputs(tmp_path / name, frames)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -131,16 +145,20 @@ def ground_station(
         "--source", str(folder), "--realtime", "--fps", "10", "--boxes", str(boxes),
         "--drone", url, "--takeoff", "--takeoff-alt", "1.2", "--setpoint-hz", "20", "--max-speed", "0.5",
         "--out", str(tmp_path / name / "gs.jsonl"), "--summary", str(tmp_path / name / "gs.json"),
+        *extra,
     ]  # fmt: skip
     log = tmp_path / name / "gs.log"
     term_to_exit = None
     with open(log, "w") as out:
         child = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
         try:
-            if term_after_flying_s is not None:
+            if term_after_flying_s is not None or after_takeoff is not None:
                 end = time.monotonic() + 180
                 while " m, took " not in log.read_text() and time.monotonic() < end and child.poll() is None:
                     time.sleep(0.2)
+            if after_takeoff is not None:
+                after_takeoff(log)
+            if term_after_flying_s is not None:
                 time.sleep(term_after_flying_s)
                 child.send_signal(signal.SIGTERM)
                 sent = time.monotonic()
@@ -204,3 +222,29 @@ def test_flies_arducopter_sitl(sitl_url, tmp_path):
         assert 18.0 <= stats["setpoint_rate_hz"] <= 21.0 and stats["largest_gap_s"] < 0.25, stats
         assert stats["land_to_disarm_s"] < 30.0 and stats["heartbeats_sent"] > 5
     assert "SIGTERM" in runs[1][2]
+
+
+def test_a_frozen_link_holds_then_lands_arducopter_sitl(sitl, tmp_path):
+    """The vehicle's link freezes in mid-flight (SITL stopped with SIGSTOP for 8 s: no heartbeat,
+    no odometry, nothing it is sent is read): the ground station logs the link lost, its
+    supervisor holds and, --link-land-s (3 s) later, lands; the landing reaches the vehicle once
+    the link is back, and ArduCopter lands until it disarms."""
+    url, proc = sitl
+    frozen = {}
+
+    def freeze(log: Path) -> None:
+        time.sleep(2.0)  # flying towards the person
+        proc.send_signal(signal.SIGSTOP)
+        frozen["at"] = time.monotonic()
+        time.sleep(8.0)
+        proc.send_signal(signal.SIGCONT)
+
+    rc, summary, stats, text, _ = ground_station(
+        url, tmp_path, "frozen", 400, None, "--link-land-s", "3", after_takeoff=freeze
+    )
+    assert rc == 0, text[-4000:]
+    assert frozen and "link lost: no HEARTBEAT" in text and "link back after" in text
+    assert "odometry_lost_hold" in text and "odometry_lost_land" in text
+    assert "landed and disarmed" in text and stats["link_losses"] == 1
+    assert summary["landed"] and summary["live"]["interventions"]["odometry_lost_land"] == 1
+    print(f"measured: {json.dumps(stats)}")
