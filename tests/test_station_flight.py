@@ -127,6 +127,8 @@ def test_sim_drone_in_the_loop_map_frame_summary(model, tmp_path):
     lines = [json.loads(t) for t in out.read_text().splitlines()]
     assert all(line["control"]["reference"] == "map" and "safety" in line["control"] for line in lines)
     assert {line["control"]["safety"]["action"] for line in lines} == {"fly"}
+    drone = lines[-1]["control"]["safety"]["drone"]  # the vehicle's state, as its telemetry reports it
+    assert drone["link_alive"] is True and drone["odometry"] is True
 
 
 def test_on_exit_at_the_end_hover_and_takeoff(model, tmp_path):
@@ -200,6 +202,7 @@ def test_a_lost_odometry_holds_the_drone_then_lands_it(model, tmp_path):
     lines = [json.loads(t) for t in (tmp_path / "out.jsonl").read_text().splitlines()]
     lost = [ln for ln in lines if "odometry_lost_hold" in ln["control"]["safety"]["interventions"]]
     assert lost and all(ln["control"]["safety"]["action"] == "hold" and ln["control"]["hold"] for ln in lost)
+    assert all(ln["control"]["safety"]["drone"]["odometry"] is False for ln in lost)
     assert "Traceback" not in err and "no odometry" in err
 
 

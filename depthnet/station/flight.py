@@ -109,7 +109,8 @@ class Flight:
         return None if p is None else (float(p[0]), float(p[1]), float(p[2]), float(p[3]))
 
     def on_frame(self, command: Command, pose, depth, focal: float, pitch_down_deg: float) -> dict[str, Any]:
-        """Supervise one frame's command; returns the line's ``safety`` field."""
+        """Supervise one frame's command; returns the line's ``safety`` field (the supervised
+        setpoint, its action and reasons, and the vehicle's state: `vehicle`)."""
         points = None
         if depth is not None:
             points = obstacle_points(
@@ -131,6 +132,25 @@ class Flight:
             "y": round(sp.p[1], 4),
             "psi": round(sp.psi, 5),
             "interventions": list(sp.reasons),
+            "drone": self.vehicle(),
+        }
+
+    def vehicle(self) -> dict[str, Any]:
+        """The vehicle's state as its telemetry reports it, for the line's ``safety`` (and so the
+        live view's and the record's ``/safety``): ``link_alive``, ``mode``, ``armed``,
+        ``battery`` (percent) and ``odometry`` (whether it reports a pose); None where unknown.
+        A telemetry that fails here is named in ``error`` (the sender thread acts on it)."""
+        try:
+            tel = self.adapter.telemetry()
+        except Exception as e:
+            return {"error": f"{type(e).__name__}: {e}"}
+        battery = None if tel.battery is None else round(float(tel.battery), 1)
+        return {
+            "link_alive": bool(tel.link_alive),
+            "mode": tel.mode,
+            "armed": tel.armed,
+            "battery": battery,
+            "odometry": tel.pose is not None,
         }
 
     def publish(self, command: dict[str, Any]) -> None:
