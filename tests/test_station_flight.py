@@ -241,9 +241,9 @@ class Flaky(DroneAdapter):
     """An in-process adapter in the map frame whose telemetry raises from read ``fail_from`` to
     ``fail_until`` (None: for good); it records its calls."""
 
-    def __init__(self, fail_from: int, fail_until: int | None = None, **options):
+    def __init__(self, fail_from: int, fail_until: int | None = None, land_s: float = 0.0, **options):
         super().__init__("flaky", **options)
-        self.fail_from, self.fail_until, self.reads = fail_from, fail_until, 0
+        self.fail_from, self.fail_until, self.reads, self.land_s = fail_from, fail_until, 0, land_s
         self.calls: list[tuple[float, str]] = []
 
     def connect(self, timeout_s=5.0):
@@ -257,6 +257,10 @@ class Flaky(DroneAdapter):
 
     def land(self, timeout_s=30.0):
         self.calls.append((time.monotonic(), "land"))
+        time.sleep(self.land_s)  # a vehicle that takes its time to land and disarm
+
+    def close(self):
+        self.calls.append((time.monotonic(), "close"))
 
     def telemetry(self):
         from depthnet.follow.types import Telemetry
@@ -323,5 +327,37 @@ def test_setpoints_that_fail_for_a_moment_hold_then_fly_on():
     names = adapter.names()
     first, last = names.index("hold"), len(names) - 1 - names[::-1].index("hold")
     assert "send" not in names[first:last] and names[last:].count("send") >= 10
-    assert names[-1] == "land" and names.count("land") == 1  # landed by finish (--on-exit land)
+    assert names[-2:] == ["land", "close"] and names.count("land") == 1  # landed by finish (--on-exit land)
     assert 5 <= flight.stats()["setpoint_failures"] <= 20
+
+
+def test_a_second_ctrl_c_while_finish_waits_for_a_landing_still_closes_the_adapter():
+    """The sender thread is landing (failing setpoints: land after link_land_s), a slow landing;
+    the run ends and `finish` waits for it; a Ctrl-C meanwhile goes through, the adapter closed."""
+    import signal as sig
+
+    from depthnet.follow.safety import SafetyConfig
+    from depthnet.station.flight import Flight
+
+    adapter = Flaky(fail_from=6, land_s=20.0, setpoint_hz=20.0)
+    flight = Flight(adapter, SafetyConfig(frame_timeout_s=0.3, link_land_s=0.3))
+    fly_frames(flight, 0.2)
+    end = time.monotonic() + 5.0
+    while not flight.landing and time.monotonic() < end:
+        time.sleep(0.05)
+    assert flight.landing and not flight.landed
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    old = sig.signal(sig.SIGALRM, interrupt)
+    sig.setitimer(sig.ITIMER_REAL, 0.5)
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            flight.finish("end")
+        assert time.monotonic() - t0 < 2.0  # did not wait the landing out
+    finally:
+        sig.setitimer(sig.ITIMER_REAL, 0)
+        sig.signal(sig.SIGALRM, old)
+    assert adapter.names()[-1] == "close" and adapter.names().count("land") == 1

@@ -242,11 +242,11 @@ class Flight:
             return
         self.finished = True
         self.stop.set()
-        if self.thread is not None:
-            self.thread.join(5.0)
-            if self.landing:  # the sender thread is landing (the supervisor's or failing setpoints)
-                self.thread.join(60.0)
-        try:
+        try:  # a second Ctrl-C while waiting here still closes the adapter
+            if self.thread is not None:
+                self.thread.join(5.0)
+                if self.landing:  # the sender thread is landing (the supervisor's or failing setpoints)
+                    self.thread.join(60.0)
             if not self.landed:
                 if self.on_exit == "land":
                     self._land()
