@@ -65,12 +65,12 @@ def clamp_command(cmd: VelocityCommand, max_speed: float, max_yaw_rate: float) -
 
 
 class LinkWatch:
-    """Logs a link going down (nothing heard for ``timeout_s``) and coming back, with the time it
-    was gone, and counts the losses (``losses``). Safe to call from several threads."""
+    """Logs a link going down (nothing heard for ``timeout_s``) and coming back, with how long
+    nothing was heard, and counts the losses (``losses``). Safe to call from several threads."""
 
     def __init__(self, url: str, timeout_s: float, what: str, log: Callable[[str], None]) -> None:
         self.url, self.timeout_s, self.what, self.log = url, float(timeout_s), what, log
-        self.down_at: float | None = None  # when the link was found lost (None: up)
+        self.silent_since: float | None = None  # link lost: when it was last heard (None: up)
         self.losses = 0
         self._lock = threading.Lock()
 
@@ -78,20 +78,20 @@ class LinkWatch:
         """Whether the link is up at ``now``, the last message heard at ``heard_at`` (None: none)."""
         alive = heard_at is not None and now - heard_at <= self.timeout_s
         with self._lock:
-            went = not alive and self.down_at is None and heard_at is not None
-            back = alive and self.down_at is not None
-            gone = now - self.down_at + self.timeout_s if back else 0.0
+            went = not alive and self.silent_since is None and heard_at is not None
+            back = alive and self.silent_since is not None
+            gone = heard_at - self.silent_since if back else 0.0
             if went:
-                self.down_at, self.losses = now, self.losses + 1
+                self.silent_since, self.losses = heard_at, self.losses + 1
             elif back:
-                self.down_at = None
+                self.silent_since = None
         if went:
             self.log(
                 f"{self.url}: link lost: no {self.what} for {self.timeout_s:g} s; nothing sent "
                 "arrives, the vehicle's own failsafes act"
             )
         elif back:
-            self.log(f"{self.url}: link back after about {gone:.1f} s")
+            self.log(f"{self.url}: link back after {gone:.1f} s without a {self.what}")
         return alive
 
 
