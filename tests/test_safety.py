@@ -311,6 +311,31 @@ def test_closest_velocity_is_the_nearest_one_that_keeps_every_barrier():
         assert np.sum((got - v) ** 2) <= np.sum((ref - v) ** 2) + 1e-6
 
 
+def test_closest_velocity_among_hundreds_of_barriers_is_the_exhaustive_search_s():
+    """A corner's remembered points by the hundred (the active set's case): the same velocity as
+    trying every candidate, and None exactly where that finds none."""
+    from depthnet.follow.safety import _nearest_keeping
+
+    rng = np.random.default_rng(7)
+    infeasible = 0
+    for _ in range(40):
+        k = int(rng.integers(50, 300))
+        ang = rng.uniform(-math.pi, math.pi, k)
+        normals = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        allowed = rng.uniform(0.0, 0.5, k)
+        if rng.random() < 0.3:  # a person too near: back off at least 0.1-0.3 m/s
+            normals = np.vstack([normals, [[1.0, 0.0]]])
+            allowed = np.append(allowed, -rng.uniform(0.1, 0.3))
+        v = rng.uniform(-0.6, 0.6, 2)
+        got, ref = closest_velocity(v, normals, allowed), _nearest_keeping(v, normals, allowed)
+        assert (got is None) == (ref is None)
+        if ref is None:
+            infeasible += 1
+        else:
+            assert got == pytest.approx(ref, abs=1e-6) and np.all(normals @ got <= allowed + 1e-7)
+    assert 0 < infeasible < 40  # both kinds of case were met
+
+
 def test_a_person_pressing_the_drone_against_a_wall_backs_it_off_only_as_far_as_the_wall_allows():
     s = sup()
     wall_behind = np.array([[-0.85, y] for y in np.linspace(-0.4, 0.4, 9)])  # back-off room: 0.25 m/s

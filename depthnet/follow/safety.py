@@ -175,15 +175,38 @@ def closest_velocity(v: np.ndarray, normals: np.ndarray, allowed: np.ndarray) ->
     """The velocity nearest ``v`` whose component along each unit normal ``normals[i]`` is at most
     ``allowed[i]`` (the barriers), or None when no velocity keeps them all.
 
-    A quadratic programme in two unknowns, solved exactly: its answer keeps at most two barriers
-    tight, so it is ``v`` itself, ``v`` projected onto one barrier's line, or the crossing of two
-    lines, whichever is nearest ``v`` among the candidates that keep every barrier. Projecting
-    onto the barriers one after another instead is not enough: the second projection can undo the
-    first (two walls of a corner)."""
+    A quadratic programme in two unknowns, solved exactly by an active set: the most violated
+    barrier joins the barriers that hold tight, the nearest velocity keeping those few is found
+    among its candidates (`_nearest_keeping`), and the tight ones are kept; each round moves
+    strictly farther from ``v``, so no set comes back and it ends, in a few rounds of one pass
+    over the barriers each (a corner's hundreds of remembered points cost no more than a pass).
+    Projecting onto the barriers one after another instead is not enough: the second projection
+    can undo the first (two walls of a corner)."""
     v = np.asarray(v, dtype=np.float64)
     n, a = np.asarray(normals, dtype=np.float64).reshape(-1, 2), np.asarray(allowed, dtype=np.float64)
-    tol = 1e-9
-    if not len(a) or np.all(n @ v <= a + tol):
+    x, tight = v, np.zeros(0, dtype=int)
+    for _ in range(2 * len(a) + 8):
+        over = n @ x - a
+        worst = int(np.argmax(over)) if len(a) else 0
+        if not len(a) or over[worst] <= _TOL:
+            return x
+        work = np.append(tight, worst)
+        x = _nearest_keeping(v, n[work], a[work])
+        if x is None:  # a few of the barriers already exclude each other
+            return None
+        tight = work[np.abs(n[work] @ x - a[work]) <= _TOL]
+    return _nearest_keeping(v, n, a)  # not settled (a degenerate tie): every candidate
+
+
+_TOL = 1e-7  # m/s: a barrier is kept (or tight) within this
+
+
+def _nearest_keeping(v: np.ndarray, n: np.ndarray, a: np.ndarray) -> np.ndarray | None:
+    """`closest_velocity` by its candidates: the answer keeps at most two barriers tight, so it is
+    ``v`` itself, ``v`` projected onto one barrier's line or the crossing of two lines, whichever
+    is nearest ``v`` among those that keep every barrier (None: none does). Quadratic in the
+    number of barriers: for the few of an active set."""
+    if not len(a) or np.all(n @ v <= a + _TOL):
         return v
     over = n @ v - a
     candidates = [v - np.maximum(over, 0.0)[:, None] * n]
@@ -198,7 +221,7 @@ def closest_velocity(v: np.ndarray, normals: np.ndarray, allowed: np.ndarray) ->
     order = np.argsort(np.hypot(c[:, 0] - v[0], c[:, 1] - v[1]), kind="stable")
     for start in range(0, len(order), 64):  # nearest first: the answer is usually among the first
         batch = c[order[start : start + 64]]
-        ok = np.all(batch @ n.T <= a + 1e-7, axis=1)
+        ok = np.all(batch @ n.T <= a + _TOL, axis=1)
         if ok.any():
             return batch[int(np.argmax(ok))].copy()
     return None
