@@ -212,3 +212,38 @@ def test_no_module_over_600_lines():
         if (n := len(p.read_text().splitlines())) > 600
     }
     assert long == {}
+
+
+def _adapter_calls() -> dict[tuple[str, str], list[ast.Call]]:
+    """(module, function) -> the calls ``<...>.adapter.send(...)`` / ``adapter.send(...)`` in it,
+    everywhere in the package outside the adapters themselves (depthnet/drone/)."""
+    out: dict[tuple[str, str], list[ast.Call]] = {}
+    for path in sorted((ROOT / "depthnet").rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.startswith("depthnet/drone/"):
+            continue
+        for fn in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            for call in ast.walk(fn):
+                f = call.func if isinstance(call, ast.Call) else None
+                if isinstance(f, ast.Attribute) and f.attr == "send":
+                    owner = f.value.attr if isinstance(f.value, ast.Attribute) else getattr(f.value, "id", "")
+                    if owner in ("adapter", "drone"):
+                        out.setdefault((rel, fn.name), []).append(call)
+    return out
+
+
+def test_every_command_sent_to_a_drone_is_the_safety_supervisors():
+    """The only places that send a velocity to a drone adapter are the ground station's and the
+    simulator's setpoint ticks, and what they send is the tick of `Supervisor.velocity` computed
+    in the same function: no path from the controller to the motors around the supervisor."""
+    calls = _adapter_calls()
+    assert set(calls) == {("depthnet/station/flight.py", "tick"), ("depthnet/sim/loop.py", "fly")}
+    for (rel, name), sends in calls.items():
+        tree = ast.parse((ROOT / rel).read_text())
+        fn = next(n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name == name)
+        src = ast.unparse(fn)
+        assert "tick = self.supervisor.velocity(" in src, (rel, name)
+        for call in sends:
+            assert ast.unparse(call.args[0]) == "tick.command", (rel, name, ast.unparse(call))

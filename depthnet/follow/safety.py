@@ -162,10 +162,6 @@ def _toward(origin: Sequence[float], point: Sequence[float], radius: float, away
     return (origin[0] + radius * dx / n, origin[1] + radius * dy / n)
 
 
-def _speed(v: np.ndarray) -> float:
-    return float(np.hypot(v[0], v[1]))
-
-
 def _outside(v: np.ndarray, psi: float, half_fov: float | None) -> bool:
     """Whether the motion ``v`` points outside the camera's view (no view known: it does)."""
     return half_fov is None or abs(wrap_angle(math.atan2(v[1], v[0]) - psi)) > half_fov
@@ -473,11 +469,11 @@ class Supervisor:
         p = np.array([x, y])
 
         blind = sp.half_fov
-        if _speed(v) > cfg.blind_speed and _outside(v, psi, blind):
-            v *= cfg.blind_speed / _speed(v)
+        if _norm(v) > cfg.blind_speed and _outside(v, psi, blind):
+            v *= cfg.blind_speed / _norm(v)
             reasons.append("blind_speed")
-        if _speed(v) > cfg.max_speed:
-            v *= cfg.max_speed / _speed(v)
+        if _norm(v) > cfg.max_speed:
+            v *= cfg.max_speed / _norm(v)
             reasons.append("speed_limit")
         normals, allowed, kinds = self._barriers(p, sp)
         if len(kinds):
@@ -499,12 +495,12 @@ class Supervisor:
                         reasons.append(reason)
                 # the barrier's velocity may point where the camera cannot see: the blind-speed
                 # cap again (scaling towards 0 keeps every obstacle barrier), unless it backs off
-                if not backing_off and _speed(v) > cfg.blind_speed and _outside(v, psi, blind):
-                    v *= cfg.blind_speed / _speed(v)
+                if not backing_off and _norm(v) > cfg.blind_speed and _outside(v, psi, blind):
+                    v *= cfg.blind_speed / _norm(v)
                     if "blind_speed" not in reasons:
                         reasons.append("blind_speed")
-            if _speed(v) > cfg.max_speed:  # a back-off faster than max_speed
-                v *= cfg.max_speed / _speed(v)
+            if _norm(v) > cfg.max_speed:  # a back-off faster than max_speed
+                v *= cfg.max_speed / _norm(v)
                 if "speed_limit" not in reasons:
                     reasons.append("speed_limit")
         max_rate = math.radians(cfg.max_yaw_rate)
