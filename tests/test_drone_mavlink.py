@@ -369,7 +369,10 @@ def test_a_radio_link_lost_for_longer_than_link_land_s_lands_the_vehicle_when_it
         if m.command == ML.MAV_CMD_DO_SET_MODE and m.param2 == LAND
     ]
     assert landing and min(landing) >= up and fake.pos[2] == 0.0
-    assert not [m for t, m in fake.received if down + 0.05 < t < up]  # nothing got through meanwhile
+    # once the link is back the vehicle gets holds (the sender thread waits in land(): the adapter's
+    # watchdog), never the velocity it flew before the loss
+    after = [m for _, m in setpoints(fake, up)]
+    assert after and all(m.type_mask == 0x9F8 or (m.vx, m.vy, m.vz) == (0, 0, 0) for m in after)
     lines = flight.adapter.lines
     assert any("link lost: no HEARTBEAT" in m for m in lines) and any("link back after" in m for m in lines)
     assert any("mode GUIDED -> LAND" in m for m in lines)
