@@ -74,6 +74,7 @@ def test_a_lost_odometry_holds_flies_on_when_it_is_back_then_lands(tmp_path):
     assert {r["action"] for r in back} == {"fly"} and max(r["speed_m_s"] for r in back) > 0.1
     land = next(r["t"] for r in trace if r["landing"])
     assert land == pytest.approx(19.0, abs=0.11)  # link_land_s into the second gap
+    assert {r["action"] for r in trace if r["t"] >= 19.1} == {"land"}
     assert all(r["z"] == pytest.approx(1.0) for r in trace if r["t"] < 18.9)
     assert trace[-1]["z"] < 1.0
 
@@ -97,6 +98,7 @@ def test_stall_holds_then_lands(tmp_path):
     held = [r for r in trace if 11.0 <= r["t"] < 14.85]  # the last frame at 9.9 s: hold at 10.9, land at 14.9
     assert all(r["speed_m_s"] < 1e-6 and r["z"] == pytest.approx(1.0) for r in held)
     assert next(r["t"] for r in trace if r["landing"]) == pytest.approx(15.0, abs=0.11)
+    assert {r["action"] for r in trace if r["t"] >= 17.0} == {"land"}  # the frames back: they say land
     assert trace[-1]["z"] == 0.0
 
 

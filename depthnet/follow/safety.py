@@ -289,7 +289,11 @@ class Supervisor:
             self.t0 = self.last_seen_t = t
         self.last_frame_t = t
         self.holding = False
-        if self.landing is not None:
+        if self.landing is not None:  # final: every frame from now on says land, and why
+            if self.setpoint is None or self.setpoint.action != LAND:
+                x, y, psi = self.last_pose or (0.0, 0.0, 0.0)
+                sp = self.setpoint or Setpoint(t, self.frame, (x, y), psi)
+                self.setpoint = sp._replace(action=LAND, reasons=(self.landing,))
             return self.setpoint
         body = self.frame == "body"
         if body:
