@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, also when loaded by path
 from benchargs import count  # noqa: E402
-from deploy_paths import cpu_name  # noqa: E402
+from deploy_paths import cpu_name, host_record  # noqa: E402
 
 from depthnet.follow.safety import _nearest_keeping, closest_velocity  # noqa: E402
 from depthnet.runtime.cpu import detect  # noqa: E402
@@ -86,13 +86,7 @@ def main(argv=None) -> int:
             f"{'yes' if agree else 'NO'}"
         )
     if args.json:
-        doc = {
-            "cpu": cpu_name(),
-            "cpu_features": detect().to_dict(),
-            "logical_cpus": os.cpu_count(),
-            "load": load,
-            "rows": rows,
-        }
+        doc = {**host_record(load), "rows": rows}
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     return 0 if all(r["agree"] for r in rows) else 1
 

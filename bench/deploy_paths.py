@@ -82,6 +82,17 @@ def cpu_name() -> str:
     return platform.processor() or "unknown CPU"
 
 
+def host_record(load: tuple[float, float, float]) -> dict[str, Any]:
+    """The head of a small bench's JSON: the CPU's name and features, its logical CPUs and the
+    load average at the start."""
+    return {
+        "cpu": cpu_name(),
+        "cpu_features": detect().to_dict(),
+        "logical_cpus": os.cpu_count(),
+        "load": load,
+    }
+
+
 def cpu_flags() -> list[str]:
     """The CPU's vector / matrix extensions that decide which precision is fast (py-cpuinfo's, via
     `depthnet.runtime.cpu.detect`)."""

@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/, also when loaded by path
 from benchargs import count  # noqa: E402
-from deploy_paths import cpu_name  # noqa: E402
+from deploy_paths import cpu_name, host_record  # noqa: E402
 
 from depthnet.follow import tracker as trk  # noqa: E402
 from depthnet.follow.types import Detection  # noqa: E402
@@ -113,14 +113,7 @@ def main(argv=None) -> int:
                 f"{n:>5}  {'yes' if image is not None else 'no':>10}  {row['ms_per_frame']:>9.3f}  {row['ms_p99']:>8.3f}"
             )
     if args.json:
-        doc = {
-            "cpu": cpu_name(),
-            "cpu_features": detect().to_dict(),
-            "logical_cpus": os.cpu_count(),
-            "load": load,
-            "solver": solver,
-            "rows": rows,
-        }
+        doc = {**host_record(load), "solver": solver, "rows": rows}
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     return 0
 
